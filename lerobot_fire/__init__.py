@@ -1,0 +1,3 @@
+"""FIRE for LeRobot."""
+
+__version__ = "0.1.0"

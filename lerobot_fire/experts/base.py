@@ -1,0 +1,72 @@
+"""What every scripted expert shares: human-like imperfection on top of a clean controller."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from lerobot_fire.envs.base_env import FireTaskEnv
+
+
+@dataclass
+class ExpertConfig:
+    """Imperfection of a scripted expert. ``noise`` scales all of it: 0 is noise-free, 1 human-like."""
+
+    noise: float = 1.0
+    action_noise_std: float = 0.2  # Gaussian noise on the motion part of the action, at noise=1
+    hesitation_prob: float = 0.03  # chance per step, at noise=1, that the expert pauses
+    hesitation_steps: tuple[int, int] = (2, 5)  # a pause lasts this many steps (inclusive range)
+
+    def __post_init__(self) -> None:
+        if self.noise < 0:
+            raise ValueError(f"expert noise must be >= 0 (0 is noise-free), got {self.noise}.")
+        if self.action_noise_std < 0 or not 0 <= self.hesitation_prob <= 1:
+            raise ValueError("action_noise_std must be >= 0 and hesitation_prob in [0, 1].")
+        low, high = self.hesitation_steps
+        if not 1 <= low <= high:
+            raise ValueError(f"hesitation_steps must be (low, high) with 1 <= low <= high, got {self.hesitation_steps}.")
+
+
+class ScriptedExpert:
+    """A controller that can finish its task from any reasonable state.
+
+    ``clean_action`` reads the simulator (as a person watching the scene would) and
+    returns the noise-free action; ``act`` adds the configured imperfection.
+    """
+
+    def __init__(self, env, config: ExpertConfig | None = None, seed: int | None = None):
+        self.env: FireTaskEnv = env.unwrapped
+        self.config = config or ExpertConfig()
+        self.task = self.env.task
+        self.rng = np.random.default_rng(seed)
+        self._pause_left = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._pause_left = 0
+
+    def clean_action(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def act(self, observation=None) -> np.ndarray:
+        action = self.clean_action()
+        cfg = self.config
+        n_motion = len(self.task.motion_axes)
+        if cfg.noise > 0:
+            if self._pause_left == 0 and self.rng.random() < cfg.hesitation_prob * cfg.noise:
+                low, high = cfg.hesitation_steps
+                self._pause_left = int(self.rng.integers(low, high + 1))
+            if self._pause_left > 0:
+                self._pause_left -= 1
+                action[:n_motion] = 0.0
+            action[:n_motion] += self.rng.normal(0.0, cfg.action_noise_std * cfg.noise, n_motion)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    # -- shared helpers ----------------------------------------------------------------------
+    def velocity_towards(self, target, current, gain: float = 8.0) -> np.ndarray:
+        """A P-controller in action units (1 = full speed), saturated as a whole vector."""
+        v = gain * (np.asarray(target) - np.asarray(current)) / self.task.max_linear_speed
+        peak = np.max(np.abs(v))
+        return v / peak if peak > 1.0 else v
