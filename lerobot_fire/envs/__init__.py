@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from lerobot_fire.envs.base_env import FireTaskEnv, TaskSpec
+from lerobot_fire.envs.base_env import FPS, OBS_TYPES, FireTaskEnv, TaskSpec
 from lerobot_fire.envs.tasks import PickAndPlace6DofEnv, PickAndPlaceXYEnv, PushingXYEnv
 
 NAMESPACE = "lerobot_fire"
@@ -48,4 +48,4 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["TASK_NAMES", "FireTaskEnv", "TaskSpec", "gym_id", "make", "task_class", "task_spec"]
+__all__ = ["FPS", "NAMESPACE", "OBS_TYPES", "TASK_NAMES", "FireTaskEnv", "TaskSpec", "gym_id", "make", "task_class", "task_spec"]
