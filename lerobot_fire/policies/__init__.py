@@ -1,0 +1,1 @@
+"""LeRobot policy types of this plugin."""
