@@ -104,7 +104,9 @@ def test_interrupted_recording_keeps_saved_episodes(tmp_path):
 
 
 def test_bad_collect_settings_say_what_to_fix(tmp_path):
-    with pytest.raises(ValueError, match="Known tasks: PushingXY-v0, PickAndPlaceXY-v0, PickAndPlace6Dof-v0"):
+    with pytest.raises(
+        ValueError, match="Known tasks: PushingXY-v0, PickAndPlaceXY-v0, PickAndPlace6Dof-v0"
+    ):
         TaskEnvArgs(task="Stacking-v0")
     with pytest.raises(ValueError, match="num_episodes"):
         CollectConfig(num_episodes=0)

@@ -6,7 +6,6 @@ The last line printed is a JSON object (``env_steps_per_s``, ``raw_steps_per_s``
 ``ratio_to_raw`` per task) for scripts.
 """
 
-
 import json
 import platform
 import statistics
@@ -69,7 +68,11 @@ def bench_task(task: str, steps: int, repeats: int, seed: int) -> dict:
     finally:
         env.close()
     env_rate, raw_rate = statistics.median(env_rates), statistics.median(raw_rates)
-    return {"env_steps_per_s": env_rate, "raw_steps_per_s": raw_rate, "ratio_to_raw": env_rate / raw_rate}
+    return {
+        "env_steps_per_s": env_rate,
+        "raw_steps_per_s": raw_rate,
+        "ratio_to_raw": env_rate / raw_rate,
+    }
 
 
 @draccus.wrap()
@@ -86,7 +89,11 @@ def bench_cli(cfg: BenchConfig) -> None:
     if cfg.output_dir:
         write_json(
             Path(cfg.output_dir) / "bench.json",
-            {"config": asdict(cfg), "machine": platform.processor() or platform.machine(), "results": results},
+            {
+                "config": asdict(cfg),
+                "machine": platform.processor() or platform.machine(),
+                "results": results,
+            },
         )
     print(json.dumps(results))
 

@@ -6,7 +6,6 @@ Example::
         --dataset.repo_id=local/pushing_demos --dataset.root=outputs/demos/pushing --expert.noise=1
 """
 
-
 import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -14,7 +13,13 @@ from pathlib import Path
 import draccus
 import gymnasium as gym
 
-from lerobot_fire.cli.common import DatasetArgs, TaskEnvArgs, default_repo_id, snake_case, write_json
+from lerobot_fire.cli.common import (
+    DatasetArgs,
+    TaskEnvArgs,
+    default_repo_id,
+    snake_case,
+    write_json,
+)
 from lerobot_fire.data.demonstrations import EpisodeResult, record_demonstrations
 from lerobot_fire.data.recorder import EpisodeRecorder
 from lerobot_fire.envs import gym_id
@@ -28,7 +33,9 @@ class CollectConfig:
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     num_episodes: int = 50
     seed: int = 0
-    keep_failed: bool = False  # record failed expert episodes too (default: retry with the next seed)
+    keep_failed: bool = (
+        False  # record failed expert episodes too (default: retry with the next seed)
+    )
     output_dir: str | None = None  # default outputs/collect_<task>_seed<seed>
 
     def __post_init__(self) -> None:
@@ -42,7 +49,9 @@ class CollectConfig:
             self.dataset.root = str(Path(self.output_dir) / "dataset")
 
 
-def collect(cfg: CollectConfig, progress: bool = True) -> "tuple[EpisodeRecorder, list[EpisodeResult]]":
+def collect(
+    cfg: CollectConfig, progress: bool = True
+) -> "tuple[EpisodeRecorder, list[EpisodeResult]]":
     """Record the episodes, finalize the dataset, write ``collect.json``; return the recorder."""
     out = Path(cfg.output_dir)
     write_json(out / "collect_config.json", asdict(cfg))

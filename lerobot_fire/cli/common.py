@@ -53,4 +53,11 @@ def config_dict(cfg) -> dict:
     return asdict(cfg)
 
 
-__all__ = ["TASK_NAMES", "DatasetArgs", "TaskEnvArgs", "default_repo_id", "snake_case", "write_json"]
+__all__ = [
+    "TASK_NAMES",
+    "DatasetArgs",
+    "TaskEnvArgs",
+    "default_repo_id",
+    "snake_case",
+    "write_json",
+]

@@ -5,7 +5,6 @@ renders one picture strip per task (start, middle, end of a demonstration), and 
 ``report.md`` with the expert's success rates next to the datasets.
 """
 
-
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -15,7 +14,13 @@ import gymnasium as gym
 import numpy as np
 
 from lerobot_fire.cli.collect import CollectConfig, collect
-from lerobot_fire.cli.common import DatasetArgs, TaskEnvArgs, default_repo_id, snake_case, write_json
+from lerobot_fire.cli.common import (
+    DatasetArgs,
+    TaskEnvArgs,
+    default_repo_id,
+    snake_case,
+    write_json,
+)
 from lerobot_fire.data.demonstrations import run_expert_episode
 from lerobot_fire.envs import TASK_NAMES, gym_id
 from lerobot_fire.experts import ExpertConfig, make_expert
@@ -45,7 +50,9 @@ def render_strip(task: str, seed: int, path: Path) -> None:
     env.reset(seed=seed)
     frames.append(env.render())
     shots: list[np.ndarray] = []
-    success, steps = run_expert_episode(env, expert, seed, on_step=lambda *a: shots.append(env.render()))
+    success, steps = run_expert_episode(
+        env, expert, seed, on_step=lambda *a: shots.append(env.render())
+    )
     env.close()
     frames = [frames[0], shots[len(shots) // 2], shots[-1]]
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.3))
@@ -53,7 +60,9 @@ def render_strip(task: str, seed: int, path: Path) -> None:
         ax.imshow(img)
         ax.set_title(f"{task}: {title}")
         ax.axis("off")
-    fig.suptitle(f"noise-free expert, seed {seed}: {'success' if success else 'failure'} in {steps} steps")
+    fig.suptitle(
+        f"noise-free expert, seed {seed}: {'success' if success else 'failure'} in {steps} steps"
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)

@@ -60,7 +60,9 @@ def record_demonstrations(
     max_attempts = max_attempts or 3 * num_episodes
     results: list[EpisodeResult] = []
     recorded = 0
-    bar = tqdm(total=num_episodes, desc=f"demos {env.unwrapped.task.name}", unit="ep", disable=not progress)
+    bar = tqdm(
+        total=num_episodes, desc=f"demos {env.unwrapped.task.name}", unit="ep", disable=not progress
+    )
     attempt = 0
     while recorded < num_episodes:
         if attempt >= max_attempts:

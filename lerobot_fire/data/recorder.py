@@ -95,7 +95,9 @@ class EpisodeRecorder:
         for key, value in extra.items():
             feature = self.dataset.features.get(key)
             if feature is None:
-                raise KeyError(f"{key!r} is not a feature of this dataset; declare it in extra_features.")
+                raise KeyError(
+                    f"{key!r} is not a feature of this dataset; declare it in extra_features."
+                )
             frame[key] = np.asarray(value, dtype=feature["dtype"]).reshape(feature["shape"])
         self.dataset.add_frame(frame)
         self._frames_in_episode += 1

@@ -37,9 +37,13 @@ class FireEnvConfig(EnvConfig):
         spec = task_spec(self.task or "")  # an unknown task lists the known ones
         self.task = spec.name
         if self.obs_type not in OBS_TYPES:
-            raise ValueError(f"--env.obs_type={self.obs_type!r} is not supported; use one of {OBS_TYPES}.")
+            raise ValueError(
+                f"--env.obs_type={self.obs_type!r} is not supported; use one of {OBS_TYPES}."
+            )
         if self.fps != FPS:
-            raise ValueError(f"--env.fps must be {FPS} (100 Hz physics, action repeat 10), got {self.fps}.")
+            raise ValueError(
+                f"--env.fps must be {FPS} (100 Hz physics, action repeat 10), got {self.fps}."
+            )
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(spec.action_dim,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(len(spec.agent_pos_names),)),

@@ -28,7 +28,9 @@ class FailurePredictor:
     (beta += delta_fp); a missed failure makes it quicker (beta -= delta_fn, never below 1).
     """
 
-    def __init__(self, threshold: float = 0.5, beta: int = 20, delta_fp: int = 1, delta_fn: int = 3):
+    def __init__(
+        self, threshold: float = 0.5, beta: int = 20, delta_fp: int = 1, delta_fn: int = 3
+    ):
         validate_predictor_settings(threshold, beta, delta_fp, delta_fn)
         self.threshold = float(threshold)
         self.beta = int(beta)

@@ -64,16 +64,22 @@ class FireConfig(PreTrainedConfig):
         validate_predictor_settings(self.threshold, self.beta, self.delta_fp, self.delta_fn)
         for name in ("actor_activation", "discriminator_activation"):
             if getattr(self, name) not in ACTIVATIONS:
-                raise ValueError(f"--policy.{name}={getattr(self, name)!r} is not one of {ACTIVATIONS}.")
+                raise ValueError(
+                    f"--policy.{name}={getattr(self, name)!r} is not one of {ACTIVATIONS}."
+                )
         for name in ("actor_hidden_dims", "discriminator_hidden_dims"):
             dims = list(getattr(self, name))
             if not dims or any(int(d) < 1 for d in dims):
-                raise ValueError(f"--policy.{name} must be a non-empty list of positive sizes, got {dims}.")
+                raise ValueError(
+                    f"--policy.{name} must be a non-empty list of positive sizes, got {dims}."
+                )
             setattr(self, name, [int(d) for d in dims])
         if self.gradient_penalty_coef < 0 or self.discriminator_loss_weight < 0:
             raise ValueError("gradient_penalty_coef and discriminator_loss_weight must be >= 0.")
         if self.n_obs_steps != 1:
-            raise ValueError(f"the fire policy sees one observation step; got n_obs_steps={self.n_obs_steps}.")
+            raise ValueError(
+                f"the fire policy sees one observation step; got n_obs_steps={self.n_obs_steps}."
+            )
 
     @property
     def observation_delta_indices(self) -> None:
@@ -117,7 +123,9 @@ class FireConfig(PreTrainedConfig):
                 f"found outputs {list((self.output_features or {}).keys())}."
             )
         if len(self.output_features[ACTION].shape) != 1:
-            raise ValueError(f"'action' must be a vector, got shape {self.output_features[ACTION].shape}.")
+            raise ValueError(
+                f"'action' must be a vector, got shape {self.output_features[ACTION].shape}."
+            )
         if not self.state_input_keys:
             raise ValueError(
                 f"the fire policy needs a state input ({' or '.join(STATE_INPUTS)}); "
@@ -126,4 +134,6 @@ class FireConfig(PreTrainedConfig):
         for key in self.state_input_keys:
             ft = inputs[key]
             if ft.type not in (FeatureType.STATE, FeatureType.ENV) or len(ft.shape) != 1:
-                raise ValueError(f"{key} must be a state vector, got {ft.type} with shape {ft.shape}.")
+                raise ValueError(
+                    f"{key} must be a state vector, got {ft.type} with shape {ft.shape}."
+                )

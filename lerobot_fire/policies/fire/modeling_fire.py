@@ -51,7 +51,10 @@ class FirePolicy(PreTrainedPolicy):
         state_dim, action_dim = sum(self.state_dims), config.action_dim
         self.actor = mlp(state_dim, config.actor_hidden_dims, action_dim, config.actor_activation)
         self.discriminator = mlp(
-            state_dim + action_dim, config.discriminator_hidden_dims, 1, config.discriminator_activation
+            state_dim + action_dim,
+            config.discriminator_hidden_dims,
+            1,
+            config.discriminator_activation,
         )
         self.failure_predictor = FailurePredictor(
             config.threshold, config.beta, config.delta_fp, config.delta_fn
@@ -60,7 +63,9 @@ class FirePolicy(PreTrainedPolicy):
         self.register_buffer("predictor_beta", torch.tensor(config.beta, dtype=torch.long))
         self.register_load_state_dict_post_hook(FirePolicy._sync_predictor_after_load)
         # lerobot-train's saved pipelines drop unknown per-frame keys; keep the expert flag by index.
-        self.register_buffer("_expert_by_index", _expert_flags(dataset_meta, config.expert_feature), False)
+        self.register_buffer(
+            "_expert_by_index", _expert_flags(dataset_meta, config.expert_feature), False
+        )
 
     # -- inputs ------------------------------------------------------------------------------
     def state(self, batch: dict[str, Tensor]) -> Tensor:
@@ -68,7 +73,9 @@ class FirePolicy(PreTrainedPolicy):
         parts = []
         for key, dim in zip(self.state_keys, self.state_dims, strict=True):
             if key not in batch:
-                raise KeyError(f"batch has no {key!r}; this fire policy was trained on {self.state_keys}.")
+                raise KeyError(
+                    f"batch has no {key!r}; this fire policy was trained on {self.state_keys}."
+                )
             x = batch[key]
             if x.shape[-1] != dim:
                 raise ValueError(
@@ -96,7 +103,9 @@ class FirePolicy(PreTrainedPolicy):
             flag = torch.as_tensor(batch[key]).reshape(batch_size, -1)[:, 0]
             return flag.to(self.predictor_beta.device).bool()
         if self._expert_by_index is not None and "index" in batch:
-            index = torch.as_tensor(batch["index"]).reshape(-1).long().to(self._expert_by_index.device)
+            index = (
+                torch.as_tensor(batch["index"]).reshape(-1).long().to(self._expert_by_index.device)
+            )
             return self._expert_by_index[index]
         return torch.ones(batch_size, dtype=torch.bool, device=self.predictor_beta.device)
 
@@ -124,7 +133,11 @@ class FirePolicy(PreTrainedPolicy):
         return F.mse_loss(self.actor_action(state), action)
 
     def discriminator_loss(
-        self, expert_state: Tensor, expert_action: Tensor, policy_state: Tensor, policy_action: Tensor
+        self,
+        expert_state: Tensor,
+        expert_action: Tensor,
+        policy_state: Tensor,
+        policy_action: Tensor,
     ) -> tuple[Tensor, dict[str, float]]:
         """Balanced BCE (expert = 1, policy = 0) plus the gradient penalty on interpolated pairs."""
         expert_x = torch.cat([expert_state, expert_action], dim=-1)
@@ -177,7 +190,10 @@ class FirePolicy(PreTrainedPolicy):
     def get_optim_params(self) -> list[dict]:
         return [
             {"params": list(self.actor.parameters())},
-            {"params": list(self.discriminator.parameters()), "lr": self.config.optimizer_discriminator_lr},
+            {
+                "params": list(self.discriminator.parameters()),
+                "lr": self.config.optimizer_discriminator_lr,
+            },
         ]
 
     def reset(self) -> None:
@@ -199,7 +215,9 @@ class FirePolicy(PreTrainedPolicy):
         super()._save_pretrained(save_directory, state_dict=state_dict)
 
     @classmethod
-    def from_pretrained(cls, pretrained_name_or_path, *, config: FireConfig | None = None, **kwargs):
+    def from_pretrained(
+        cls, pretrained_name_or_path, *, config: FireConfig | None = None, **kwargs
+    ):
         try:
             return super().from_pretrained(pretrained_name_or_path, config=config, **kwargs)
         except RuntimeError as err:
@@ -225,7 +243,9 @@ def _expert_flags(dataset_meta, key: str) -> Tensor | None:
     root = Path(dataset_meta.root)
     files = sorted((root / "data").glob("**/*.parquet"))
     if not files:
-        logging.warning("dataset at %s has no data files; the %r flags are not available", root, key)
+        logging.warning(
+            "dataset at %s has no data files; the %r flags are not available", root, key
+        )
         return None
     frames = pd.concat([pd.read_parquet(f, columns=["index", key]) for f in files])
     index = torch.as_tensor(frames["index"].to_numpy(), dtype=torch.long)

@@ -7,7 +7,10 @@ from typing import Any
 import torch
 from lerobot.processor import PolicyAction, PolicyProcessorPipeline, TransitionKey
 from lerobot.processor.converters import batch_to_transition
-from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
+from lerobot.processor.factory import (
+    make_default_policy_processor_steps,
+    make_policy_processor_pipelines,
+)
 
 from lerobot_fire.policies.fire.configuration_fire import FireConfig
 
