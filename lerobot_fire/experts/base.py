@@ -6,7 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lerobot_fire.envs.base_env import FireTaskEnv
+from lerobot_fire.envs.base_env import TABLE_TOP_Z, FireTaskEnv
+
+# The table top's extent in the world (see ``FireTaskEnv._build_table``).
+TABLE_X = (0.35, 1.25)
+TABLE_Y = (-0.70, 0.40)
 
 
 @dataclass
@@ -19,20 +23,35 @@ class ExpertConfig:
     hesitation_steps: tuple[int, int] = (2, 5)  # a pause lasts this many steps (inclusive range)
 
     def __post_init__(self) -> None:
-        if self.noise < 0:
-            raise ValueError(f"expert noise must be >= 0 (0 is noise-free), got {self.noise}.")
-        if self.action_noise_std < 0 or not 0 <= self.hesitation_prob <= 1:
-            raise ValueError("action_noise_std must be >= 0 and hesitation_prob in [0, 1].")
+        if not np.isfinite(self.noise) or self.noise < 0:
+            raise ValueError(
+                f"expert noise must be finite and >= 0 (0 is noise-free), got {self.noise}."
+            )
+        if not np.isfinite(self.action_noise_std) or self.action_noise_std < 0:
+            raise ValueError(
+                f"action_noise_std must be finite and >= 0, got {self.action_noise_std}."
+            )
+        if not 0 <= self.hesitation_prob <= 1:
+            raise ValueError(f"hesitation_prob must be in [0, 1], got {self.hesitation_prob}.")
+        if len(self.hesitation_steps) != 2:
+            raise ValueError(f"hesitation_steps must be (low, high), got {self.hesitation_steps}.")
         low, high = self.hesitation_steps
         if not 1 <= low <= high:
-            raise ValueError(f"hesitation_steps must be (low, high) with 1 <= low <= high, got {self.hesitation_steps}.")
+            raise ValueError(
+                f"hesitation_steps must be (low, high) with 1 <= low <= high, got {self.hesitation_steps}."
+            )
 
 
 class ScriptedExpert:
     """A controller that can finish its task from any reasonable state.
 
     ``clean_action`` reads the simulator (as a person watching the scene would) and
-    returns the noise-free action; ``act`` adds the configured imperfection.
+    returns the noise-free action; ``act`` adds the configured imperfection. The clean
+    controller keeps no memory between steps: what it does depends on the scene only,
+    so it can take over from a policy (or a person) at any step.
+
+    ``goal_override`` (an xy or xyz point, or None) makes the expert bring the object
+    there instead of to the task's goal; tests use it to leave the scene in odd states.
     """
 
     def __init__(self, env, config: ExpertConfig | None = None, seed: int | None = None):
@@ -41,6 +60,7 @@ class ScriptedExpert:
         self.task = self.env.task
         self.rng = np.random.default_rng(seed)
         self._pause_left = 0
+        self.goal_override: np.ndarray | None = None
 
     def reset(self, seed: int | None = None) -> None:
         if seed is not None:
@@ -49,6 +69,14 @@ class ScriptedExpert:
 
     def clean_action(self) -> np.ndarray:
         raise NotImplementedError
+
+    def unsolvable_reason(self) -> str | None:
+        """Why the task can no longer be finished from this state (None: it can).
+
+        Physical reasons only (an object off the table or out of the tool's reach),
+        never "the expert would probably fail".
+        """
+        return None
 
     def act(self, observation=None) -> np.ndarray:
         action = self.clean_action()
@@ -70,3 +98,22 @@ class ScriptedExpert:
         v = gain * (np.asarray(target) - np.asarray(current)) / self.task.max_linear_speed
         peak = np.max(np.abs(v))
         return v / peak if peak > 1.0 else v
+
+    def goal_point(self, default) -> np.ndarray:
+        """The point the object should go to: ``goal_override`` if set, else ``default``."""
+        goal = np.array(default, dtype=np.float64)
+        if self.goal_override is not None:
+            override = np.asarray(self.goal_override, dtype=np.float64)
+            goal[: len(override)] = override[: len(goal)]
+        return goal
+
+    def off_table(self, position) -> bool:
+        """True if a body's centre at ``position`` has left the table top (fallen off it)."""
+        x, y, z = position
+        inside = TABLE_X[0] < x < TABLE_X[1] and TABLE_Y[0] < y < TABLE_Y[1]
+        return not inside or z < TABLE_TOP_Z
+
+    def within_reach(self, xy, margin: float = 0.0) -> bool:
+        """True if the tool's xy position limits, grown by ``margin``, contain ``xy``."""
+        low, high = self.task.position_low, self.task.position_high
+        return all(low[i] - margin <= xy[i] <= high[i] + margin for i in range(2))
