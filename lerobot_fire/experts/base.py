@@ -19,6 +19,12 @@ class ExpertConfig:
 
     noise: float = 1.0
     action_noise_std: float = 0.2  # Gaussian noise on the motion part of the action, at noise=1
+    # Step-to-step correlation of that noise (an AR(1) process with the same spread): 0 is
+    # white noise; a person's error drifts, so it does not average out over a few steps.
+    action_noise_correlation: float = 0.8
+    # Per episode, at noise=1, a person moves at a pace drawn from this range (1 = the
+    # controller's full speed); the motion part of the clean action is scaled by it.
+    pace_range: tuple[float, float] = (0.6, 1.0)
     hesitation_prob: float = 0.03  # chance per step, at noise=1, that the expert pauses
     hesitation_steps: tuple[int, int] = (2, 5)  # a pause lasts this many steps (inclusive range)
 
@@ -31,8 +37,16 @@ class ExpertConfig:
             raise ValueError(
                 f"action_noise_std must be finite and >= 0, got {self.action_noise_std}."
             )
+        if not 0 <= self.action_noise_correlation < 1:
+            raise ValueError(
+                f"action_noise_correlation must be in [0, 1), got {self.action_noise_correlation}."
+            )
         if not 0 <= self.hesitation_prob <= 1:
             raise ValueError(f"hesitation_prob must be in [0, 1], got {self.hesitation_prob}.")
+        if len(self.pace_range) != 2 or not 0 < self.pace_range[0] <= self.pace_range[1] <= 1:
+            raise ValueError(
+                f"pace_range must be (low, high) with 0 < low <= high <= 1, got {self.pace_range}."
+            )
         if len(self.hesitation_steps) != 2:
             raise ValueError(f"hesitation_steps must be (low, high), got {self.hesitation_steps}.")
         low, high = self.hesitation_steps
@@ -60,12 +74,23 @@ class ScriptedExpert:
         self.task = self.env.task
         self.rng = np.random.default_rng(seed)
         self._pause_left = 0
+        self._noise = np.zeros(len(self.task.motion_axes))
+        self._pace = self._draw_pace()
         self.goal_override: np.ndarray | None = None
 
     def reset(self, seed: int | None = None) -> None:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self._pause_left = 0
+        self._noise[:] = 0.0
+        self._pace = self._draw_pace()
+
+    def _draw_pace(self) -> float:
+        cfg = self.config
+        if cfg.noise <= 0 or cfg.pace_range == (1.0, 1.0):
+            return 1.0
+        low, high = cfg.pace_range
+        return float(max(1.0 - cfg.noise * (1.0 - self.rng.uniform(low, high)), 0.05))
 
     def clean_action(self) -> np.ndarray:
         raise NotImplementedError
@@ -83,13 +108,17 @@ class ScriptedExpert:
         cfg = self.config
         n_motion = len(self.task.motion_axes)
         if cfg.noise > 0:
+            action[:n_motion] *= self._pace
             if self._pause_left == 0 and self.rng.random() < cfg.hesitation_prob * cfg.noise:
                 low, high = cfg.hesitation_steps
                 self._pause_left = int(self.rng.integers(low, high + 1))
             if self._pause_left > 0:
                 self._pause_left -= 1
                 action[:n_motion] = 0.0
-            action[:n_motion] += self.rng.normal(0.0, cfg.action_noise_std * cfg.noise, n_motion)
+            rho = cfg.action_noise_correlation
+            fresh = self.rng.normal(0.0, cfg.action_noise_std * cfg.noise, n_motion)
+            self._noise = rho * self._noise + np.sqrt(1.0 - rho * rho) * fresh
+            action[:n_motion] += self._noise
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
     # -- shared helpers ----------------------------------------------------------------------

@@ -26,9 +26,7 @@ RELEASE_Z = PLATE_TOP_Z + 2 * BLOCK_HALF[2] + 0.015  # TCP height at which a car
 TOP_Z = 0.80  # the tool's upper position limit: the knock-over approach height
 OPEN, CLOSE = -1.0, 1.0
 MAX_TILT = 0.3  # rad: above this, straighten the tool before moving sideways
-ALIGNED_TILT = 0.1
-ALIGNED_XY = 0.012
-ALIGNED_YAW = 0.1
+RELEASE_XY = 0.02  # a carried block is let go this near (xy) over the goal
 OFF_CENTRE = BLOCK_HALF[0] - 0.02  # how far along its long axis from its centre a block may be held
 PUSH_START = 0.07  # a standing block is pushed over from this far behind its centre
 STANDING = 0.7  # |z component| of the block's long axis above which it stands on its end
@@ -135,10 +133,17 @@ class PickAndPlace6DofExpert(ScriptedExpert):
         target_yaw = tool_yaw + wrap_angle_half(block_yaw + math.pi / 2 - tool_yaw)
         grasp_xy = self._grasp_point(block, axis[:2])
         grasp_z = max(block[2], GRASP_Z)
-        xy_err = float(np.linalg.norm(grasp_xy - e[:2]))
+        offset = grasp_xy - e[:2]
+        xy_err = float(np.linalg.norm(offset))
+        across = abs(float(offset @ rot[:2, 0]))  # along the closing axis: the fingers' margin
+        along = abs(float(offset @ rot[:2, 1]))  # along the block: it is long
         yaw_err = abs(wrap_angle(target_yaw - tool_yaw))
-        aligned = xy_err < ALIGNED_XY and yaw_err < ALIGNED_YAW and tilt < ALIGNED_TILT
+        # Tight alignment to start down from the hover height, looser to carry on once low
+        # (so that noise on the way down does not send the hand back up).
+        aligned = across < 0.01 and along < 0.02 and yaw_err < 0.1 and tilt < 0.1
+        roughly = across < 0.018 and along < 0.04 and yaw_err < 0.2 and tilt < 0.15
         opening = float(np.min(env.robot.finger_openings()))
+        low = e[2] < HOVER_Z - 0.01
 
         # Closing round the block (between the fingers, at finger height): keep closing.
         rel = rot.T @ (block - e)  # block centre in the tool frame (z points down, x closes)
@@ -148,16 +153,16 @@ class PickAndPlace6DofExpert(ScriptedExpert):
         at_height = -0.04 < rel[2] < 0.02
         if env.gripper_closed and between and at_height and opening > 0.05:
             return np.array([*self._motion([*grasp_xy, grasp_z], target_yaw, rot), CLOSE])
-        if aligned and e[2] < grasp_z + 0.012 and opening > 0.9:
+        ready = opening > 0.9 and (roughly if low else aligned)
+        if ready and e[2] < grasp_z + 0.012:
             return np.array([*self._motion([*grasp_xy, grasp_z], target_yaw, rot), CLOSE])
-        if opening < 0.9 and e[2] < HOVER_Z - 0.01 and not aligned:
-            # Closed or half-closed fingers near the block: open while rising.
-            return np.array([*self._motion([*e[:2], HOVER_Z], tool_yaw, rot), OPEN])
-        if xy_err > ALIGNED_XY and e[2] < HOVER_Z - 0.02 and xy_err < 0.08:
-            # Low next to the block but not over it: up first, so the fingers do not push it.
+        if ready:
+            return np.array([*self._motion([*grasp_xy, grasp_z], target_yaw, rot), OPEN])
+        if low and (opening < 0.9 or xy_err < 0.08):
+            # Low but not ready: half-closed fingers, or next to the block and not over it.
+            # Up first (opening), so that the fingers do not push the block.
             return np.array([*self._motion([*e[:2], HOVER_Z], target_yaw, rot), OPEN])
-        z = grasp_z if aligned and opening > 0.9 else HOVER_Z
-        return np.array([*self._motion([*grasp_xy, z], target_yaw, rot), OPEN])
+        return np.array([*self._motion([*grasp_xy, HOVER_Z], target_yaw, rot), OPEN])
 
     def _carry(self, e, tool_yaw, rot, block, goal) -> np.ndarray:
         """Carry a grasped block so that its centre (not the TCP) ends over the goal, and release."""
@@ -167,10 +172,12 @@ class PickAndPlace6DofExpert(ScriptedExpert):
         if not self.within_reach(target_xy, 0.01):
             # Held so far off centre that the block cannot be brought over the goal: put it down.
             return np.array([*self._motion([*e[:2], e[2] - 0.03], tool_yaw, rot), OPEN])
-        if np.linalg.norm(block[:2] - goal[:2]) < 0.012 and e[2] < RELEASE_Z + 0.02:
+        if np.linalg.norm(block[:2] - goal[:2]) < RELEASE_XY and e[2] < RELEASE_Z + 0.025:
             return np.array([*self._motion(e, tool_yaw, rot), OPEN])  # over the plate: let go
-        lifted = e[2] > CARRY_Z - 0.03 or near < 0.02
-        z = RELEASE_Z if near < 0.02 else CARRY_Z
+        # Down over the goal; once on the way down, a little noise does not send it back up.
+        over = near < 0.02 or (near < 0.035 and e[2] < CARRY_Z - 0.01)
+        lifted = e[2] > CARRY_Z - 0.03 or over
+        z = RELEASE_Z if over else CARRY_Z
         xy = target_xy if lifted else e[:2]
         return np.array([*self._motion([*xy, z], tool_yaw, rot), CLOSE])
 

@@ -14,6 +14,7 @@ from lerobot_fire.experts.base import ScriptedExpert
 # Radius of the circle round a cube's centre that the rod keeps out of when it is not pushing.
 CLEARANCE = CUBE_HALF * math.sqrt(2) + ROD_RADIUS + 0.008
 ORBIT = CLEARANCE + 0.006  # the rod goes round the cube on this circle
+MIN_ORBIT = CUBE_HALF * math.sqrt(2) + ROD_RADIUS + 0.003  # ... or this near the edge of its reach
 STOP_DISTANCE = 0.07  # centre-to-centre distance at which pushing stops (success is < 0.085)
 PUSH_LANE = 0.015  # |lateral offset| from the push line within which the rod pushes
 GAP = 0.006  # the pre-push point is this far behind the cube's face
@@ -87,20 +88,38 @@ class PushingXYExpert(ScriptedExpert):
         rel = e - c
         r = float(np.linalg.norm(rel))
         if r < 1e-6:
-            rel, r = np.array([0.0, -1.0]) * 1e-6, 1e-6
-        if r < CLEARANCE:
-            # Too close (and not pushing): straight out, away from the cube's centre.
-            return c + rel / r * (ORBIT + 0.01)
+            rel, r = np.array([0.0, -1e-6]), 1e-6
         here = math.atan2(rel[1], rel[0])
         there = math.atan2(target[1] - c[1], target[0] - c[0])
         delta = (there - here + math.pi) % (2 * math.pi) - math.pi
-        if abs(delta) < math.radians(25) or not _segment_hits_disk(e, target, c, CLEARANCE):
-            return target  # on the target's side of the cube, or a clear line to it
-        # Go round the cube on a circle, the short way, a bounded arc at a time.
+        if abs(delta) < math.radians(25):
+            return target  # on the target's side of the cube: straight there
+        if r >= CLEARANCE and not _segment_hits_disk(e, target, c, CLEARANCE):
+            return target  # a clear line to it
+        # Go round the cube on a circle (out to it first if too close), a bounded arc at a
+        # time: the short way, unless the rod's reach cuts that arc closer to the cube.
+        long_way = delta - math.copysign(2 * math.pi, delta)
+        short_room, long_room = self._arc_room(c, here, delta), self._arc_room(c, here, long_way)
+        if long_room > short_room + 0.004 and short_room < ORBIT:
+            delta, room = long_way, long_room
+        else:
+            room = short_room
         step = math.copysign(min(abs(delta), math.radians(50)), delta if delta != 0 else 1.0)
         angle = here + step
-        radius = max(ORBIT, min(r, ORBIT + 0.02))
-        return c + radius * np.array([math.cos(angle), math.sin(angle)])
+        nominal = max(ORBIT, min(r, ORBIT + 0.02)) if r >= CLEARANCE else ORBIT + 0.01
+        radius = max(MIN_ORBIT, min(nominal, room))
+        waypoint = c + radius * np.array([math.cos(angle), math.sin(angle)])
+        return np.clip(waypoint, self.task.position_low[:2], self.task.position_high[:2])
+
+    def _arc_room(self, c: np.ndarray, start: float, sweep: float) -> float:
+        """The largest radius at which an arc round ``c`` stays inside the rod's reach."""
+        angles = start + np.linspace(0.0, sweep, max(2, int(abs(sweep) / math.radians(10)) + 1))
+        dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        low = np.asarray(self.task.position_low[:2]) - c
+        high = np.asarray(self.task.position_high[:2]) - c
+        with np.errstate(divide="ignore", invalid="ignore"):
+            reach = np.where(dirs > 1e-9, high / dirs, np.where(dirs < -1e-9, low / dirs, np.inf))
+        return float(np.min(reach))
 
     def _repel(self, e: np.ndarray, obstacle: np.ndarray, target: np.ndarray) -> np.ndarray:
         """A push away from the goal cube when the rod is about to touch it on its way."""
