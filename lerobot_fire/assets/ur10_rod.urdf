@@ -15,14 +15,14 @@
     <collision><origin xyz="0 0 0.06365" rpy="0 0 0"/><geometry><cylinder radius="0.075" length="0.1273"/></geometry></collision>
   </link>
   <link name="link2">
-    <inertial><origin xyz="-0.306 0 0" rpy="0 1.5708 0"/><mass value="12.7"/><inertia ixx="0.407822" ixy="0" ixz="0" iyy="0.407822" iyz="0" izz="0.02286"/></inertial>
-    <visual><origin xyz="-0.306 0 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.06" length="0.612"/></geometry><material name="grey"/></visual>
-    <collision><origin xyz="-0.306 0 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.06" length="0.612"/></geometry></collision>
+    <inertial><origin xyz="-0.306 0 0" rpy="0 1.57079632679 0"/><mass value="12.7"/><inertia ixx="0.407822" ixy="0" ixz="0" iyy="0.407822" iyz="0" izz="0.02286"/></inertial>
+    <visual><origin xyz="-0.306 0 0" rpy="0 1.57079632679 0"/><geometry><cylinder radius="0.06" length="0.612"/></geometry><material name="grey"/></visual>
+    <collision><origin xyz="-0.306 0 0" rpy="0 1.57079632679 0"/><geometry><cylinder radius="0.06" length="0.612"/></geometry></collision>
   </link>
   <link name="link3">
-    <inertial><origin xyz="-0.28615 0 0" rpy="0 1.5708 0"/><mass value="4.27"/><inertia ixx="0.119214" ixy="0" ixz="0" iyy="0.119214" iyz="0" izz="0.0053375"/></inertial>
-    <visual><origin xyz="-0.28615 0 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.05" length="0.5723"/></geometry><material name="grey"/></visual>
-    <collision><origin xyz="-0.28615 0 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.05" length="0.5723"/></geometry></collision>
+    <inertial><origin xyz="-0.28615 0 0" rpy="0 1.57079632679 0"/><mass value="4.27"/><inertia ixx="0.119214" ixy="0" ixz="0" iyy="0.119214" iyz="0" izz="0.0053375"/></inertial>
+    <visual><origin xyz="-0.28615 0 0" rpy="0 1.57079632679 0"/><geometry><cylinder radius="0.05" length="0.5723"/></geometry><material name="grey"/></visual>
+    <collision><origin xyz="-0.28615 0 0" rpy="0 1.57079632679 0"/><geometry><cylinder radius="0.05" length="0.5723"/></geometry></collision>
   </link>
   <link name="link4">
     <inertial><origin xyz="0 0 0.0819705" rpy="0 0 0"/><mass value="2"/><inertia ixx="0.00549194" ixy="0" ixz="0" iyy="0.00549194" iyz="0" izz="0.002025"/></inertial>
@@ -42,12 +42,12 @@
   <link name="tool0">
     <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-06" ixy="0" ixz="0" iyy="1e-06" iyz="0" izz="1e-06"/></inertial>
   </link>
-  <joint name="shoulder_pan_joint" type="revolute"><parent link="base_link"/><child link="link1"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28319" upper="6.28319" effort="330" velocity="2.0944"/></joint>
-  <joint name="shoulder_lift_joint" type="revolute"><parent link="link1"/><child link="link2"/><origin xyz="0 0 0.1273" rpy="1.5708 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28319" upper="6.28319" effort="330" velocity="2.0944"/></joint>
-  <joint name="elbow_joint" type="revolute"><parent link="link2"/><child link="link3"/><origin xyz="-0.612 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28319" upper="6.28319" effort="150" velocity="3.14159"/></joint>
-  <joint name="wrist_1_joint" type="revolute"><parent link="link3"/><child link="link4"/><origin xyz="-0.5723 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28319" upper="6.28319" effort="56" velocity="3.14159"/></joint>
-  <joint name="wrist_2_joint" type="revolute"><parent link="link4"/><child link="link5"/><origin xyz="0 0 0.163941" rpy="1.5708 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28319" upper="6.28319" effort="56" velocity="3.14159"/></joint>
-  <joint name="wrist_3_joint" type="revolute"><parent link="link5"/><child link="link6"/><origin xyz="0 0 0.1157" rpy="-1.5708 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28319" upper="6.28319" effort="56" velocity="3.14159"/></joint>
+  <joint name="shoulder_pan_joint" type="revolute"><parent link="base_link"/><child link="link1"/><origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="330" velocity="2.09439510239"/></joint>
+  <joint name="shoulder_lift_joint" type="revolute"><parent link="link1"/><child link="link2"/><origin xyz="0 0 0.1273" rpy="1.57079632679 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="330" velocity="2.09439510239"/></joint>
+  <joint name="elbow_joint" type="revolute"><parent link="link2"/><child link="link3"/><origin xyz="-0.612 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="150" velocity="3.14159265359"/></joint>
+  <joint name="wrist_1_joint" type="revolute"><parent link="link3"/><child link="link4"/><origin xyz="-0.5723 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="56" velocity="3.14159265359"/></joint>
+  <joint name="wrist_2_joint" type="revolute"><parent link="link4"/><child link="link5"/><origin xyz="0 0 0.163941" rpy="1.57079632679 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="56" velocity="3.14159265359"/></joint>
+  <joint name="wrist_3_joint" type="revolute"><parent link="link5"/><child link="link6"/><origin xyz="0 0 0.1157" rpy="-1.57079632679 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="56" velocity="3.14159265359"/></joint>
   <joint name="flange_joint" type="fixed"><parent link="link6"/><child link="tool0"/><origin xyz="0 0 0.0922" rpy="0 0 0"/></joint>
   <link name="rod">
     <inertial><origin xyz="0 0 0.0575" rpy="0 0 0"/><mass value="0.1"/><inertia ixx="0.000112708" ixy="0" ixz="0" iyy="0.000112708" iyz="0" izz="5e-06"/></inertial>

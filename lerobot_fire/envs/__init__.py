@@ -48,4 +48,15 @@ def _register() -> None:
 
 _register()
 
-__all__ = ["FPS", "NAMESPACE", "OBS_TYPES", "TASK_NAMES", "FireTaskEnv", "TaskSpec", "gym_id", "make", "task_class", "task_spec"]
+__all__ = [
+    "FPS",
+    "NAMESPACE",
+    "OBS_TYPES",
+    "TASK_NAMES",
+    "FireTaskEnv",
+    "TaskSpec",
+    "gym_id",
+    "make",
+    "task_class",
+    "task_spec",
+]

@@ -11,6 +11,7 @@ from lerobot_fire.envs.rotations import quat_to_matrix, rotation_error
 FINGER_FORCE = 40.0
 FULL_CLOSE_TIME_S = 1.3
 FINGER_SPEED = ur10_urdf.FINGER_TRAVEL / FULL_CLOSE_TIME_S
+FINGER_GEAR_FORCE = 200.0  # N, the coupling that keeps the two fingers symmetric
 DAMPING = 1e-4  # damped least squares, keeps joint speeds finite near singularities
 
 
@@ -54,15 +55,43 @@ class UR10:
         self._forces = [float(f) * 10 for f in ur10_urdf.JOINT_EFFORT_LIMITS]
         self._eye6 = np.eye(6) * DAMPING
         for link in range(-1, p.getNumJoints(self.body, physicsClientId=client)):
-            p.changeDynamics(self.body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
-        for link in self.finger_links:
             p.changeDynamics(
-                self.body, link, lateralFriction=2.0, spinningFriction=0.01, physicsClientId=client
+                self.body, link, linearDamping=0.0, angularDamping=0.0, physicsClientId=client
+            )
+        for link in self.finger_links:
+            # The friction anchor stops the slow creep of a held object along the finger faces.
+            p.changeDynamics(
+                self.body,
+                link,
+                lateralFriction=2.0,
+                spinningFriction=0.01,
+                frictionAnchor=1,
+                physicsClientId=client,
+            )
+        if self.has_gripper:
+            # Couple the fingers, as a parallel gripper's linkage does: with two independent
+            # position motors a held object walks towards one finger and sinks into it.
+            gear = p.createConstraint(
+                self.body,
+                self.finger_joints[0],
+                self.body,
+                self.finger_joints[1],
+                jointType=p.JOINT_GEAR,
+                jointAxis=(1, 0, 0),
+                parentFramePosition=(0, 0, 0),
+                childFramePosition=(0, 0, 0),
+                physicsClientId=client,
+            )
+            p.changeConstraint(
+                gear, gearRatio=-1, erp=0.5, maxForce=FINGER_GEAR_FORCE, physicsClientId=client
             )
 
     # -- state -------------------------------------------------------------------------------
     def joint_positions(self) -> list[float]:
-        return [s[0] for s in p.getJointStates(self.body, self.movable_joints, physicsClientId=self.client)]
+        return [
+            s[0]
+            for s in p.getJointStates(self.body, self.movable_joints, physicsClientId=self.client)
+        ]
 
     def set_joint_positions(self, arm_q, finger_q: float | None = None) -> None:
         for j, q in zip(self.arm_joints, arm_q, strict=True):
@@ -73,7 +102,9 @@ class UR10:
                 p.resetJointState(self.body, j, width, 0.0, physicsClientId=self.client)
 
     def tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        state = p.getLinkState(self.body, self.tcp_link, computeForwardKinematics=True, physicsClientId=self.client)
+        state = p.getLinkState(
+            self.body, self.tcp_link, computeForwardKinematics=True, physicsClientId=self.client
+        )
         return np.asarray(state[4]), np.asarray(state[5])
 
     def finger_openings(self) -> np.ndarray:
@@ -107,9 +138,18 @@ class UR10:
 
     def apply_twist(self, twist: np.ndarray) -> None:
         """Command joint velocities that move the TCP with ``twist`` (vx, vy, vz, wx, wy, wz, world)."""
-        q = [s[0] for s in p.getJointStates(self.body, self.movable_joints, physicsClientId=self.client)]
+        q = [
+            s[0]
+            for s in p.getJointStates(self.body, self.movable_joints, physicsClientId=self.client)
+        ]
         lin, ang = p.calculateJacobian(
-            self.body, self.tcp_link, (0.0, 0.0, 0.0), q, self._zeros, self._zeros, physicsClientId=self.client
+            self.body,
+            self.tcp_link,
+            (0.0, 0.0, 0.0),
+            q,
+            self._zeros,
+            self._zeros,
+            physicsClientId=self.client,
         )
         jac = np.array((*lin, *ang))[:, :6]
         # Damped least squares: qd = J^T (J J^T + lambda I)^-1 v.

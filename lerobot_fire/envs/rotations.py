@@ -45,6 +45,43 @@ def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
 
 
+def quat_from_rotvec(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """The quaternion (xyzw) of a rotation vector (axis times angle), on Python floats."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        return (0.5 * rx, 0.5 * ry, 0.5 * rz, 1.0)
+    k = math.sin(0.5 * angle) / angle
+    return (k * rx, k * ry, k * rz, math.cos(0.5 * angle))
+
+
+def quat_mul(a, b) -> tuple[float, float, float, float]:
+    """``a * b`` (xyzw) on Python floats: first ``b``, then ``a``."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def quat_rotvec_between(target, current) -> tuple[float, float, float]:
+    """World-frame rotation vector that turns ``current`` into ``target`` (quaternions, xyzw).
+
+    The same as ``rotation_error`` on the matrices, the short way round, on Python floats.
+    """
+    cx, cy, cz, cw = current
+    x, y, z, w = quat_mul(target, (-cx, -cy, -cz, cw))
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(s, w) / s
+    return (k * x, k * y, k * z)
+
+
 def rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
     """World-frame rotation vector that turns ``current`` into ``target`` (both 3x3)."""
     r = target @ current.T

@@ -38,7 +38,7 @@ GRIPPER_TCP_Z = PALM_SIZE[2] + FINGER_SIZE[2] - TCP_ABOVE_FINGERTIPS
 
 
 def _fmt(values: tuple[float, ...]) -> str:
-    return " ".join(f"{v:.6g}" for v in values)
+    return " ".join(f"{v:.12g}" for v in values)  # 12 digits: pi/2 to 1e-12, not 4e-6
 
 
 def _cylinder_inertia(mass: float, radius: float, length: float) -> tuple[float, float, float]:
@@ -79,7 +79,11 @@ def _link(name: str, mass: float, geometry: str, xyz, rpy, inertia, material: st
 
 
 def _dummy_link(name: str) -> str:
-    return f'  <link name="{name}">\n' + _inertial(0.001, (0, 0, 0), (0, 0, 0), (1e-6,) * 3) + "  </link>\n"
+    return (
+        f'  <link name="{name}">\n'
+        + _inertial(0.001, (0, 0, 0), (0, 0, 0), (1e-6,) * 3)
+        + "  </link>\n"
+    )
 
 
 def _joint(name, kind, parent, child, xyz, rpy, axis=None, limit=None) -> str:
@@ -89,7 +93,7 @@ def _joint(name, kind, parent, child, xyz, rpy, axis=None, limit=None) -> str:
         out += f'<axis xyz="{_fmt(axis)}"/>'
     if limit is not None:
         lower, upper, effort, velocity = limit
-        out += f'<limit lower="{lower:.6g}" upper="{upper:.6g}" effort="{effort:.6g}" velocity="{velocity:.6g}"/>'
+        out += f'<limit lower="{lower:.12g}" upper="{upper:.12g}" effort="{effort:.6g}" velocity="{velocity:.12g}"/>'
     return out + "</joint>\n"
 
 
@@ -120,9 +124,13 @@ def _arm_joints() -> str:
             xyz, rpy = (DH_A[i - 1], 0.0, DH_D[i - 1]), (DH_ALPHA[i - 1], 0.0, 0.0)
         limit = (-2 * math.pi, 2 * math.pi, JOINT_EFFORT_LIMITS[i], JOINT_SPEED_LIMITS[i])
         parent = "base_link" if i == 0 else f"link{i}"
-        parts.append(_joint(JOINT_NAMES[i], "revolute", parent, f"link{i + 1}", xyz, rpy, (0, 0, 1), limit))
+        parts.append(
+            _joint(JOINT_NAMES[i], "revolute", parent, f"link{i + 1}", xyz, rpy, (0, 0, 1), limit)
+        )
     # Flange: the last DH transform (d6 along z).
-    parts.append(_joint("flange_joint", "fixed", "link6", "tool0", (0.0, 0.0, DH_D[5]), (0.0, 0.0, 0.0)))
+    parts.append(
+        _joint("flange_joint", "fixed", "link6", "tool0", (0.0, 0.0, DH_D[5]), (0.0, 0.0, 0.0))
+    )
     return "".join(parts)
 
 
@@ -140,7 +148,13 @@ def _rod_tool() -> str:
 def _gripper_tool() -> str:
     palm_geom = f'<box size="{_fmt(PALM_SIZE)}"/>'
     palm = _link(
-        "palm", 0.3, palm_geom, (0, 0, PALM_SIZE[2] / 2), (0, 0, 0), _box_inertia(0.3, PALM_SIZE), "dark"
+        "palm",
+        0.3,
+        palm_geom,
+        (0, 0, PALM_SIZE[2] / 2),
+        (0, 0, 0),
+        _box_inertia(0.3, PALM_SIZE),
+        "dark",
     )
     out = palm + _joint("palm_joint", "fixed", "tool0", "palm", (0, 0, 0), (0, 0, 0))
     t, w, length = FINGER_SIZE

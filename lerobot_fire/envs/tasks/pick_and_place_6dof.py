@@ -17,7 +17,8 @@ from lerobot_fire.envs.rotations import (
 )
 
 BLOCK_HALF = (0.075, 0.03, 0.03)
-PLATE_HALF = (0.10, 0.10, 0.005)
+# 4 mm thick: at the lowest TCP height (z = 0.64) the fingertips (1 cm below the TCP) clear it.
+PLATE_HALF = (0.10, 0.10, 0.002)
 PLATE_XY = (0.75, 0.0)
 BLOCK_CENTRE = (0.75, -0.25)
 BLOCK_SQUARE_HALF = 0.025
@@ -32,7 +33,17 @@ SPEC = TaskSpec(
     position_low=(0.55, -0.45, 0.64),
     position_high=(0.90, 0.05, 0.80),
     success_radius=0.075,
-    agent_pos_names=("ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw", "finger_l", "finger_r"),
+    agent_pos_names=(
+        "ee_x",
+        "ee_y",
+        "ee_z",
+        "ee_qx",
+        "ee_qy",
+        "ee_qz",
+        "ee_qw",
+        "finger_l",
+        "finger_r",
+    ),
     environment_state_names=(
         "goal_x",
         "goal_y",
@@ -57,7 +68,9 @@ class PickAndPlace6DofEnv(FireTaskEnv):
         self.block = self._make_box(BLOCK_HALF, 0.05, 1.0, (0.85, 0.45, 0.1, 1))
         c = self.client
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=PLATE_HALF, physicsClientId=c)
-        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=PLATE_HALF, rgbaColor=(0.3, 0.5, 0.9, 1), physicsClientId=c)
+        vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=PLATE_HALF, rgbaColor=(0.3, 0.5, 0.9, 1), physicsClientId=c
+        )
         plate_pos = (*PLATE_XY, TABLE_TOP_Z + PLATE_HALF[2])
         self.plate = p.createMultiBody(0, col, vis, plate_pos, physicsClientId=c)
         self._goal = np.asarray(plate_pos)
@@ -83,7 +96,11 @@ class PickAndPlace6DofEnv(FireTaskEnv):
         fingers = self.robot.finger_openings()
         agent = np.concatenate([self._tcp_position, self.tool_relative_quat(), fingers])
         env = np.concatenate(
-            [self._goal, self._block_pos, [math.cos(2 * self._block_yaw), math.sin(2 * self._block_yaw)]]
+            [
+                self._goal,
+                self._block_pos,
+                [math.cos(2 * self._block_yaw), math.sin(2 * self._block_yaw)],
+            ]
         )
         return agent, env
 

@@ -48,11 +48,18 @@ class PickAndPlaceXYEnv(FireTaskEnv):
             physicsClientId=c,
         )
         self.cylinder = p.createMultiBody(0.03, col, vis, (0.8, 0.0, 1.0), physicsClientId=c)
-        p.changeDynamics(self.cylinder, -1, lateralFriction=0.3, physicsClientId=c)
-        coaster = p.createVisualShape(
-            p.GEOM_BOX, halfExtents=(0.04, 0.04, 0.001), rgbaColor=(0.9, 0.85, 0.2, 1), physicsClientId=c
+        p.changeDynamics(
+            self.cylinder, -1, lateralFriction=0.3, frictionAnchor=1, physicsClientId=c
         )
-        self.coaster = p.createMultiBody(0, -1, coaster, (*COASTER_XY, TABLE_TOP_Z + 0.001), physicsClientId=c)
+        coaster = p.createVisualShape(
+            p.GEOM_BOX,
+            halfExtents=(0.04, 0.04, 0.001),
+            rgbaColor=(0.9, 0.85, 0.2, 1),
+            physicsClientId=c,
+        )
+        self.coaster = p.createMultiBody(
+            0, -1, coaster, (*COASTER_XY, TABLE_TOP_Z + 0.001), physicsClientId=c
+        )
         self._goal = np.asarray(GOAL)
 
     def _randomize_objects(self, rng: np.random.Generator) -> None:

@@ -26,7 +26,14 @@ SPEC = TaskSpec(
     position_high=(1.00, 0.20, 0.80),
     success_radius=0.085,
     agent_pos_names=("ee_x", "ee_y"),
-    environment_state_names=("cube_x", "cube_y", "goal_x", "goal_y", "cube_cos4yaw", "cube_sin4yaw"),
+    environment_state_names=(
+        "cube_x",
+        "cube_y",
+        "goal_x",
+        "goal_y",
+        "cube_cos4yaw",
+        "cube_sin4yaw",
+    ),
     instruction="Push the red cube against the blue goal cube.",
     action_names=("vx", "vy"),
 )
@@ -55,7 +62,14 @@ class PushingXYEnv(FireTaskEnv):
         yaw = planar_yaw(quat_to_matrix(cube_orn))
         agent = self._tcp_position[:2].copy()
         env = np.array(
-            [cube_pos[0], cube_pos[1], goal_pos[0], goal_pos[1], math.cos(4 * yaw), math.sin(4 * yaw)]
+            [
+                cube_pos[0],
+                cube_pos[1],
+                goal_pos[0],
+                goal_pos[1],
+                math.cos(4 * yaw),
+                math.sin(4 * yaw),
+            ]
         )
         return agent, env
 
