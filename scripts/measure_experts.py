@@ -6,17 +6,10 @@ Three measurements per task, each over ``--episodes`` seeded episodes:
   until success or the horizon T (``run_expert_episode``).
 * ``noisy``: the same with the default, human-like ``ExpertConfig()`` (noise=1).
 * ``recovery``: from ``reset(seed=s)``, ``k`` (``--perturb_steps``, drawn per episode)
-  steps of a seeded perturbation leave the scene in an odd state; then the noise-free
-  expert gets a fresh budget of T steps to finish. Perturbations, in turn per episode:
-
-  - ``random``: piecewise-constant uniform random actions (the gripper, where there is
-    one, opens and closes at random; the 6-DoF tool tilts and turns at random);
-  - ``expert_then_random``: the noisy expert makes progress (often a grasp), then random
-    actions take over (often dropping the object somewhere);
-  - ``lure``: the noisy expert brings the object to a random decoy point instead of the
-    goal (the cube pushed to an odd place, the cylinder or block carried off and dropped),
-    then a few random steps.
-
+  steps of a seeded perturbation (``lerobot_fire.experts.perturbations``: random actions,
+  expert-then-random, a lure to a decoy, shoves; in turn per episode) leave the scene in
+  an odd state; then the noise-free expert gets a fresh budget of T steps to finish.
+  States already within the success radius at the handover are run but not counted.
   States from which the task is physically unsolvable (an object off the table or out
   of the tool's reach, see ``ScriptedExpert.unsolvable_reason``) are excluded from the
   success rate and counted, by reason.
@@ -42,9 +35,9 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from lerobot_fire.experts.perturbations import PERTURBATIONS, finish, perturb, task_object
+
 CONDITIONS = ("clean", "noisy", "recovery")
-PERTURBATIONS = ("random", "expert_then_random", "lure", "shove")
-DECOY_MIN_DISTANCE = 0.12  # a lure's decoy is at least this far (xy) from the goal
 
 _ENVS: dict = {}
 
@@ -76,118 +69,6 @@ class _TimedExpert:
         return action
 
 
-def _random_actions(env, rng: np.random.Generator, steps: int):
-    """Piecewise-constant uniform random actions, each held for 1 to 5 steps."""
-    dim = env.action_space.shape[0]
-    left = 0
-    action = np.zeros(dim, dtype=np.float32)
-    for _ in range(steps):
-        if left == 0:
-            action = rng.uniform(-1.0, 1.0, dim).astype(np.float32)
-            left = int(rng.integers(1, 6))
-        left -= 1
-        yield action
-
-
-def _object(env) -> int:
-    """The body the task moves (cube, cylinder or block)."""
-    for name in ("cube", "cylinder", "block"):
-        if hasattr(env, name):
-            return getattr(env, name)
-    raise AttributeError(f"{env.task.name}: no known object to perturb")
-
-
-def _goal_xy(env) -> np.ndarray:
-    if hasattr(env, "goal"):  # PushingXY: the goal is a cube
-        return env.body_pose(env.goal)[0][:2]
-    return np.asarray(env._goal[:2])
-
-
-def _decoy(env, rng: np.random.Generator) -> np.ndarray:
-    """A random point inside the tool's reach (shrunk by 5 cm), away from the goal."""
-    spec = env.task
-    low = np.asarray(spec.position_low[:2]) + 0.05
-    high = np.asarray(spec.position_high[:2]) - 0.05
-    goal = _goal_xy(env)
-    for _ in range(100):
-        point = rng.uniform(low, high)
-        if np.linalg.norm(point - goal) >= DECOY_MIN_DISTANCE:
-            break
-    return point
-
-
-def _shove(env, rng: np.random.Generator, steps: int):
-    """Lunges through the object from where the tool is, with random moves in between.
-
-    The gripper opens and closes at random; the 6-DoF tool dives to near the table and
-    tilts and turns at random on the way.
-    """
-    spec = env.task
-    n_motion = len(spec.motion_axes)
-    dim = spec.action_dim
-    left, lunge = 0, False
-    for _ in range(steps):
-        if left == 0:
-            lunge = not lunge
-            left = int(rng.integers(3, 7)) if lunge else int(rng.integers(1, 4))
-            random_action = rng.uniform(-1.0, 1.0, dim)
-            obj = env.body_pose(_object(env))[0]
-            if rng.random() < 0.5:  # through the object from where the tool is
-                through = obj[:2] - env.tcp_position[:2]
-            else:  # past it on a random side
-                through = rng.normal(0.0, 1.0, 2)
-            through /= max(float(np.linalg.norm(through)), 1e-6)
-            aim = obj[:2] + rng.normal(0.0, 0.02, 2) + 0.05 * through
-            spin = rng.uniform(-1.0, 1.0, 3)
-            depth = rng.uniform(spec.position_low[2], spec.position_low[2] + 0.05)
-        left -= 1
-        if not lunge:
-            yield random_action.astype(np.float32)
-            continue
-        tcp = env.tcp_position
-        action = np.array(random_action)  # keeps the random gripper command
-        v = np.zeros(n_motion)
-        v[:2] = 10.0 * (aim - tcp[:2]) / spec.max_linear_speed
-        if n_motion == 6:
-            v[2] = 10.0 * (depth - tcp[2]) / spec.max_linear_speed
-            v[3:] = spin
-        linear = min(3, n_motion)
-        peak = np.max(np.abs(v[:linear]))
-        if peak > 1.0:
-            v[:linear] /= peak
-        action[:n_motion] = v
-        yield np.clip(action, -1.0, 1.0).astype(np.float32)
-
-
-def perturb(env, task: str, rng: np.random.Generator, steps: int, mode: str, seed: int) -> None:
-    """Drive the unwrapped ``env`` for ``steps`` steps with the perturbation ``mode``."""
-    from lerobot_fire.experts import ExpertConfig, make_expert
-
-    raw = env.unwrapped
-    if mode == "random":
-        for action in _random_actions(raw, rng, steps):
-            raw.step(action)
-        return
-    if mode == "shove":
-        for action in _shove(raw, rng, steps):
-            raw.step(action)
-        return
-    expert = make_expert(env, ExpertConfig(noise=1.0), seed + 1_000_003)
-    if mode == "expert_then_random":
-        guided = int(rng.integers(steps // 3, 2 * steps // 3 + 1))
-        tail = steps - guided
-    elif mode == "lure":
-        expert.goal_override = _decoy(raw, rng)
-        tail = min(3, steps)
-        guided = steps - tail
-    else:
-        raise ValueError(f"unknown perturbation {mode!r}; use one of {PERTURBATIONS}.")
-    for _ in range(guided):
-        raw.step(expert.act())
-    for action in _random_actions(raw, rng, tail):
-        raw.step(action)
-
-
 def run_one(job: tuple[str, str, int, int, tuple[int, int]]) -> dict:
     """One episode of one condition; returns its record."""
     from lerobot_fire.data.demonstrations import run_expert_episode
@@ -209,12 +90,12 @@ def run_one(job: tuple[str, str, int, int, tuple[int, int]]) -> dict:
         mode = PERTURBATIONS[index % len(PERTURBATIONS)]
         k = int(rng.integers(k_low, k_high + 1))
         env.reset(seed=seed)
-        perturb(env, task, rng, k, mode, seed)
+        perturb(env, mode, k, rng, seed + 1_000_003)
         expert = _TimedExpert(make_expert(env, ExpertConfig(noise=0.0), seed))
         expert.reset(seed=seed)
         reason = expert.expert.unsolvable_reason()
         distance = float(raw.task_distance())
-        _, orn = raw.body_pose(_object(raw))
+        _, orn = raw.body_pose(task_object(raw))
         up = float(np.clip(1.0 - 2.0 * (orn[0] ** 2 + orn[1] ** 2), -1.0, 1.0))  # body z . world z
         record.update(
             mode=mode,
@@ -225,11 +106,7 @@ def run_one(job: tuple[str, str, int, int, tuple[int, int]]) -> dict:
             object_tilt_deg=float(np.degrees(np.arccos(up))),
         )
         if reason is None:
-            success, steps = False, 0
-            while steps < horizon and not success:
-                _, _, _, _, info = raw.step(expert.act())
-                steps += 1
-                success = bool(info["is_success"])
+            success, steps = finish(env, expert, horizon)
             record.update(success=success, steps=steps)
     record["expert_s"] = expert.seconds
     record["expert_calls"] = expert.calls
@@ -332,6 +209,21 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _git_state() -> dict:
+    """The commit measured, and whether the code differed from it."""
+    import subprocess
+
+    def git(*args: str) -> str:
+        try:
+            out = subprocess.run(["git", *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return ""
+        return out.stdout.strip()
+
+    dirty = git("status", "--porcelain", "--", "lerobot_fire", "scripts")
+    return {"commit": git("rev-parse", "HEAD"), "dirty_files": dirty.splitlines()}
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     from lerobot_fire.envs import TASK_NAMES
 
@@ -412,6 +304,7 @@ def main(argv=None) -> dict:
         "args": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()},
         "wall_s": wall,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "git": _git_state(),
         "summary": summary,
         "episodes": sorted(records, key=lambda r: (r["task"], r["condition"], r["seed"])),
     }

@@ -25,6 +25,8 @@ PLATE_TOP_Z = TABLE_TOP_Z + 2 * PLATE_HALF[2]
 RELEASE_Z = PLATE_TOP_Z + 2 * BLOCK_HALF[2] + 0.015  # TCP height at which a carried block is let go
 TOP_Z = 0.80  # the tool's upper position limit: the knock-over approach height
 OPEN, CLOSE = -1.0, 1.0
+# With less than this between the finger faces (m), the block cannot be between them.
+GRASPED_GAP = 0.015
 MAX_TILT = 0.3  # rad: above this, straighten the tool before moving sideways
 RELEASE_XY = 0.02  # a carried block is let go this near (xy) over the goal
 OFF_CENTRE = BLOCK_HALF[0] - 0.02  # how far along its long axis from its centre a block may be held
@@ -50,8 +52,11 @@ def wrap_angle_half(a: float) -> float:
 class PickAndPlace6DofExpert(ScriptedExpert):
     # -- reading the scene ---------------------------------------------------------------------
     def _grasped(self) -> bool:
+        """Both fingers touch the block, and it is between them (shut fingers touch it from one side)."""
         env = self.env
         body, block, c = env.robot.body, env.block, env.client
+        if float(np.sum(env.robot.finger_openings())) * FINGER_TRAVEL < GRASPED_GAP:
+            return False
         return all(
             len(p.getContactPoints(body, block, link, -1, physicsClientId=c)) > 0
             for link in env.robot.finger_links
@@ -211,7 +216,8 @@ class PickAndPlace6DofExpert(ScriptedExpert):
         """
         facing = block[:2] - e[:2]
         norm = float(np.linalg.norm(facing))
-        facing = facing / norm if norm > 1e-6 else np.zeros(2)
+        # Only a hand already at the block has a side to keep to.
+        facing = facing / norm if 1e-6 < norm < PUSH_START + 0.03 else np.zeros(2)
         best, best_cost = np.array([1.0, 0.0]), math.inf
         for d in _DIRECTIONS:
             start, landing = block[:2] - PUSH_START * d, block[:2] + BLOCK_HALF[0] * d

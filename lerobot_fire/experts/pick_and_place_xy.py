@@ -21,6 +21,7 @@ LEVEL = (
 )  # |dy| beyond which the fingers pass the cylinder
 CENTRED = 0.007  # |dy| below which open fingers start to close
 HOLD = 0.013  # |dy| below which closing fingers go on closing
+GRASPED_GAP = 0.015  # m between the finger faces: less, and nothing is between them
 OPEN_ENOUGH = 0.92  # finger opening (1 = open) at which the hand counts as open
 OPEN, CLOSE = -1.0, 1.0
 
@@ -43,13 +44,16 @@ class PickAndPlaceXYExpert(ScriptedExpert):
         e = env.tcp_position[:2]
         cyl = self._cylinder()[:2]
         goal = self.goal_point(env._goal)[:2]
-        if env.is_grasping():
+        openings = env.robot.finger_openings()
+        opening = float(np.min(openings))
+        # Held: both fingers touch it and it is between them (shut fingers can touch it from
+        # one side, with no gap between them).
+        if float(np.sum(openings)) * FINGER_TRAVEL > GRASPED_GAP and env.is_grasping():
             to_goal = goal - cyl
             if np.linalg.norm(to_goal) < 0.006:
                 return np.array([0.0, 0.0, CLOSE])
             return np.array([*self.velocity_towards(e + to_goal, e), CLOSE])
         d = cyl - e
-        opening = float(np.min(env.robot.finger_openings()))
         closing = env.gripper_closed
         in_hand = abs(d[0]) < GRIP_X and abs(d[1]) < HOLD
         if closing and in_hand and opening > 0.1:

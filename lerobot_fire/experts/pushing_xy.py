@@ -71,7 +71,7 @@ class PushingXYExpert(ScriptedExpert):
 
         if contact_s - 0.03 < s < contact_s + 0.02 and abs(lat) < PUSH_LANE:
             # Behind the cube and on the line: push through its centre, steering back onto the line.
-            speed = float(np.clip((dist - STOP_DISTANCE) * 10.0, 0.3, 1.0))
+            speed = float(np.clip((dist - STOP_DISTANCE) * 10.0, 0.5, 1.0))
             direction = u - 20.0 * lat * n
             return speed * direction / np.linalg.norm(direction)
 
