@@ -1,0 +1,167 @@
+"""``lerobot-fire-run``: FIRE's intervention loop (Algorithm 1) on one task.
+
+Examples::
+
+    lerobot-fire-run --config_path=configs/pushing_xy.yaml
+    lerobot-fire-run --config_path=configs/pushing_xy.yaml --budget.env_steps=5000 --output_dir=outputs/quick
+    lerobot-fire-run --config_path=configs/pushing_xy.yaml --output_dir=outputs/quick --resume=true
+"""
+
+import json
+import logging
+import signal
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import draccus
+import gymnasium as gym
+
+from lerobot_fire.cli.common import snake_case, write_json
+from lerobot_fire.envs import gym_id, task_spec
+from lerobot_fire.evaluation.plots import plot_success_curves
+from lerobot_fire.evaluation.rollouts import success_rate
+from lerobot_fire.experts import ExpertConfig
+from lerobot_fire.humans import HUMAN_TYPES, SimulatedHuman, SimulatedHumanConfig
+from lerobot_fire.loop.algorithm import LoopConfig
+from lerobot_fire.loop.session import EVAL_SEED_OFFSET, Budget, FireSession, PolicyArgs
+from lerobot_fire.loop.trainer import TrainerConfig
+
+
+@dataclass
+class RunEnvArgs:
+    task: str = "PushingXY-v0"
+    render_mode: str | None = (
+        None  # "human" opens the PyBullet GUI (keyboard/gamepad humans need it)
+    )
+
+    def __post_init__(self) -> None:
+        self.task = task_spec(self.task).name
+
+
+@dataclass
+class DemoArgs:
+    """Initial demonstrations: recorded from the scripted expert, or an existing LeRobotDataset."""
+
+    num_episodes: int = 50
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+    repo_id: str | None = None  # use this dataset's episodes instead of recording
+    root: str | None = None
+
+
+@dataclass
+class SessionDatasetArgs:
+    repo_id: str | None = None  # default local/fire_<task>_session
+    root: str | None = None  # default <output_dir>/dataset
+    push_to_hub: bool = False
+
+
+@dataclass
+class HumanArgs:
+    type: str = "simulated"  # simulated | keyboard | gamepad
+    simulated: SimulatedHumanConfig = field(default_factory=SimulatedHumanConfig)
+
+    def __post_init__(self) -> None:
+        if self.type not in HUMAN_TYPES:
+            raise ValueError(f"--human.type={self.type!r} is not one of {HUMAN_TYPES}.")
+
+
+@dataclass
+class RunConfig:
+    env: RunEnvArgs = field(default_factory=RunEnvArgs)
+    demos: DemoArgs = field(default_factory=DemoArgs)
+    dataset: SessionDatasetArgs = field(default_factory=SessionDatasetArgs)
+    policy: PolicyArgs = field(default_factory=PolicyArgs)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    human: HumanArgs = field(default_factory=HumanArgs)
+    budget: Budget = field(default_factory=Budget)
+    checkpoint_fractions: list[float] = field(default_factory=lambda: [0.2, 0.5, 0.7])
+    checkpoint_every_episodes: int | None = None
+    eval_episodes: int = 100  # held-out episodes (no interventions) for the final policy; 0 skips
+    seed: int = 0
+    output_dir: str | None = None  # default outputs/fire_<task>_seed<seed>
+    resume: bool = False
+
+    def __post_init__(self) -> None:
+        name = snake_case(self.env.task)
+        if self.output_dir is None:
+            self.output_dir = f"outputs/fire_{name}_seed{self.seed}"
+        if self.dataset.repo_id is None:
+            self.dataset.repo_id = f"local/fire_{name}_session"
+        if self.dataset.root is None:
+            self.dataset.root = str(Path(self.output_dir) / "dataset")
+        if any(not 0.0 < f <= 1.0 for f in self.checkpoint_fractions):
+            raise ValueError(
+                f"checkpoint_fractions must be in (0, 1], got {self.checkpoint_fractions}."
+            )
+        if self.human.type != "simulated" and self.env.render_mode != "human":
+            self.env.render_mode = "human"  # a person needs to see the robot
+
+
+def make_human(env, cfg: RunConfig):
+    if cfg.human.type == "simulated":
+        return SimulatedHuman(env, cfg.human.simulated, seed=cfg.seed)
+    from lerobot_fire.humans.interactive import GamepadHuman, KeyboardHuman
+
+    return KeyboardHuman(env) if cfg.human.type == "keyboard" else GamepadHuman(env)
+
+
+def run(cfg: RunConfig, progress: bool = True) -> dict:
+    """The whole run: session, final held-out evaluation, plots; returns the summary."""
+    out = Path(cfg.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "run_config.json", asdict(cfg))
+    session = FireSession(cfg, make_human, progress=progress)
+    summary = session.run()
+    evals = []
+    if cfg.eval_episodes > 0:
+        env = gym.make(gym_id(cfg.env.task))
+        seeds = range(cfg.seed + EVAL_SEED_OFFSET, cfg.seed + EVAL_SEED_OFFSET + cfg.eval_episodes)
+        rate, _ = success_rate(
+            env, session.loop.policy_action, seeds, progress=progress, desc="held-out eval"
+        )
+        env.close()
+        evals.append(
+            {
+                "episodes": cfg.eval_episodes,
+                "success_rate": rate,
+                "env_steps": summary["env_steps"],
+                "expert_samples": summary["expert_samples"] + summary["demo_samples"],
+            }
+        )
+        summary["eval"] = evals[-1]
+    summary["plot"] = str(
+        plot_success_curves(session.metrics_path, out / "success_curves.png", evals)
+    )
+    write_json(out / "summary.json", summary)
+    if cfg.dataset.push_to_hub:
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root).push_to_hub()
+    return summary
+
+
+def _interrupt_on_sigterm() -> None:
+    """``kill`` (SIGTERM) unwinds like Ctrl-C, so the dataset is finalized on the way out."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+@draccus.wrap()
+def run_cli(cfg: RunConfig) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    _interrupt_on_sigterm()
+    summary = run(cfg)
+    print(json.dumps({k: v for k, v in summary.items() if k != "human"}, indent=2))
+    print(f"Run directory: {cfg.output_dir}\nPlot: {summary['plot']}")
+
+
+def main() -> None:
+    run_cli()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Evaluations: held-out success rates, success curves and (later) ROC curves."""
