@@ -349,3 +349,29 @@ def test_actions_beyond_one_are_clipped(
     # and clipping is not "ignore": half speed differs from full speed
     half = rollout(env, 0.5 * signs, seed=2)
     assert not np.array_equal(half["obs.agent_pos"], unit["obs.agent_pos"])
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_end_effector_starts_at_the_same_pose_every_episode(task, make_task_env, random_actions):
+    env = make_task_env(task)
+    u = env.unwrapped
+    starts = []
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        starts.append(obs["agent_pos"])
+        np.testing.assert_allclose(u.tcp_position, u.task.start_position, atol=1e-5)
+        for action in random_actions(env.action_space.shape[0], 10, seed=seed):
+            env.step(action)  # wander off before the next reset
+    for start in starts[1:]:
+        assert np.array_equal(start, starts[0])
+    assert u.task.start_position[2] > TABLE_TOP_Z
+
+
+def test_human_render_mode_without_a_display_runs_headless(monkeypatch, make_task_env):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.warns(UserWarning, match="display"):
+        env = make_task_env("PushingXY-v0", render_mode="human")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3

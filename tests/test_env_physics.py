@@ -473,3 +473,28 @@ def test_urdf_is_made_of_primitive_shapes_only():
         geometries = [g for g in root.iter("geometry")]
         assert geometries
         assert all(child.tag in ("box", "cylinder", "sphere") for g in geometries for child in g)
+
+
+# -- control loop ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("task", TASKS)
+def test_control_step_is_ten_physics_steps_with_a_fresh_jacobian_each(
+    task, make_task_env, monkeypatch
+):
+    env = make_task_env(task)
+    u = env.unwrapped
+    env.reset(seed=0)
+    params = p.getPhysicsEngineParameters(physicsClientId=u.client)
+    assert params["fixedTimeStep"] == pytest.approx(0.01)
+    assert env.metadata["render_fps"] == 10
+    calls = []
+    original_jacobian, original_step = p.calculateJacobian, p.stepSimulation
+    monkeypatch.setattr(
+        p, "calculateJacobian", lambda *a, **k: calls.append("J") or original_jacobian(*a, **k)
+    )
+    monkeypatch.setattr(
+        p, "stepSimulation", lambda *a, **k: calls.append("S") or original_step(*a, **k)
+    )
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    action[0] = 1.0
+    env.step(action)
+    assert calls == ["J", "S"] * 10  # the Jacobian at the current joints before every physics step
