@@ -47,10 +47,11 @@ class PushingXYExpert(ScriptedExpert):
         if dist < STOP_DISTANCE:
             return None
         u = to_goal / dist
-        behind = _extent(math.atan2(u[1], u[0]), yaw) + ROD_RADIUS + GAP
-        # The rod pushes from behind the cube all the way; the path is a segment, the limits a box.
+        # Where the rod touches the cube's face behind it, at the start and the end of the push
+        # (the push is a segment, the rod's reach a box, so the two ends settle it).
+        behind = _extent(math.atan2(u[1], u[0]), yaw) + ROD_RADIUS
         start, end = c - u * behind, goal - u * (STOP_DISTANCE + behind)
-        if not (self.within_reach(start, 0.005) and self.within_reach(end, 0.005)):
+        if not (self.within_reach(start) and self.within_reach(end)):
             return "the rod cannot get behind the cube (out of its reach)"
         return None
 
