@@ -143,6 +143,10 @@ def summarize(records: list[dict], tasks: list[str]) -> dict:
                 else None,
                 "failed_seeds": [r["seed"] for r in counted if not r["success"]],
                 "expert_ms_per_step": 1000 * sum(r["expert_s"] for r in rs) / max(calls, 1),
+                # Everything a step costs (env step + expert), where every step is the expert's.
+                "ms_per_step": 1000 * sum(r["wall_s"] for r in rs) / max(calls, 1)
+                if condition != "recovery"
+                else None,
                 "wall_s": sum(r["wall_s"] for r in rs),
             }
             if condition == "recovery":
@@ -184,7 +188,7 @@ def _cell(summary: dict | None) -> str:
 def table(summary: dict) -> str:
     lines = [
         "| task | noise-free | noisy (noise=1) | mean steps to success, noise-free / noisy "
-        "| from perturbed states | excluded (unsolvable) | expert ms/step |",
+        "| from perturbed states | excluded (unsolvable) | expert ms/step (of step total) |",
         "|---|---|---|---|---|---|---|",
     ]
     for task, entry in summary.items():
@@ -203,8 +207,10 @@ def table(summary: dict) -> str:
             )
         calls = [s for s in (clean, noisy, rec) if s]
         ms = np.mean([s["expert_ms_per_step"] for s in calls]) if calls else float("nan")
+        totals = [s["ms_per_step"] for s in calls if s.get("ms_per_step") is not None]
+        cost = f"{ms:.2f}" + (f" ({np.mean(totals):.2f})" if totals else "")
         lines.append(
-            f"| {task} | {_cell(clean)} | {_cell(noisy)} | {steps} | {_cell(rec)} | {excluded} | {ms:.2f} |"
+            f"| {task} | {_cell(clean)} | {_cell(noisy)} | {steps} | {_cell(rec)} | {excluded} | {cost} |"
         )
     return "\n".join(lines)
 
