@@ -15,6 +15,7 @@ from pathlib import Path
 
 import draccus
 import gymnasium as gym
+import torch
 
 from lerobot_fire.cli.common import snake_case, write_json
 from lerobot_fire.envs import gym_id, task_spec
@@ -78,6 +79,9 @@ class RunConfig:
     checkpoint_fractions: list[float] = field(default_factory=lambda: [0.2, 0.5, 0.7])
     checkpoint_every_episodes: int | None = None
     eval_episodes: int = 100  # held-out episodes (no interventions) for the final policy; 0 skips
+    torch_threads: int = (
+        1  # small MLPs train fastest on one thread; more threads thrash on a busy CPU
+    )
     seed: int = 0
     output_dir: str | None = None  # default outputs/fire_<task>_seed<seed>
     resume: bool = False
@@ -110,6 +114,7 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     """The whole run: session, final held-out evaluation, plots; returns the summary."""
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(cfg.torch_threads)
     write_json(out / "run_config.json", asdict(cfg))
     session = FireSession(cfg, make_human, progress=progress)
     summary = session.run()
