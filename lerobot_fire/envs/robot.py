@@ -5,6 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
+try:  # LAPACK's SPD solver without NumPy's per-call wrapper cost (about 8 us, ten times a step)
+    from scipy.linalg.lapack import dposv as _dposv
+except ImportError:  # pragma: no cover - scipy comes with scikit-learn
+    _dposv = None
+
 from lerobot_fire.envs import ur10_urdf
 from lerobot_fire.envs.rotations import quat_to_matrix, rotation_error
 
@@ -152,9 +157,15 @@ class UR10:
             physicsClientId=self.client,
         )
         jac = np.array((*lin, *ang))[:, :6]
-        # Damped least squares: qd = J^T (J J^T + lambda I)^-1 v.
-        qd = jac.T @ np.linalg.solve(jac @ jac.T + self._eye6, twist)
-        peak = np.max(np.abs(qd) / self._speed_limits)
+        # Damped least squares: qd = J^T (J J^T + lambda I)^-1 v (the matrix is positive definite).
+        a = jac @ jac.T + self._eye6
+        info = 1
+        if _dposv is not None:
+            _, y, info = _dposv(a, twist)
+        if info != 0:
+            y = np.linalg.solve(a, twist)
+        qd = jac.T @ y
+        peak = (np.abs(qd) / self._speed_limits).max()
         if peak > 1.0:
             qd = qd / peak
         p.setJointMotorControlArray(
