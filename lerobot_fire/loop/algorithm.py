@@ -151,6 +151,7 @@ class FireLoop:
         for step in range(self.horizon):
             state_n = self.norm.state(obs)
             predicted = False
+            beta = predictor.beta  # the beta this step is judged with
             if not human_drives:
                 action_n, d = self._actor(state_n)
                 if warmed:
@@ -193,7 +194,7 @@ class FireLoop:
                     expert=intervention,
                     discriminator_score=d,
                     failure_predicted=predicted,
-                    beta=predictor.beta,
+                    beta=beta,
                 )
             )
             if intervention:
