@@ -10,6 +10,7 @@ Examples::
 import json
 import logging
 import signal
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -117,7 +118,9 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     torch.set_num_threads(cfg.torch_threads)
     write_json(out / "run_config.json", asdict(cfg))
     session = FireSession(cfg, make_human, progress=progress)
+    started = time.perf_counter()
     summary = session.run()
+    summary["final_beta"] = session.policy.failure_predictor.beta
     evals = []
     if cfg.eval_episodes > 0:
         env = gym.make(gym_id(cfg.env.task))
@@ -138,6 +141,8 @@ def run(cfg: RunConfig, progress: bool = True) -> dict:
     summary["plot"] = str(
         plot_success_curves(session.metrics_path, out / "success_curves.png", evals)
     )
+    summary["wall_s"] = round(time.perf_counter() - started, 1)
+    summary["report"] = str(write_report(out, cfg, summary))
     write_json(out / "summary.json", summary)
     if cfg.dataset.push_to_hub:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -155,13 +160,53 @@ def _interrupt_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def write_report(out: Path, cfg: RunConfig, s: dict) -> Path:
+    """A short markdown report next to the run's files."""
+    human = s.get("human", {})
+    rows = [
+        ("task", s["task"]),
+        ("seed", cfg.seed),
+        ("episodes", s["episodes"]),
+        ("env steps", s["env_steps"]),
+        ("expert samples: demonstrations", s["demo_samples"]),
+        ("expert samples: in the loop (corrections + last pairs)", s["expert_samples"]),
+        ("queries (predicted failures)", s["queries"]),
+        ("true / false positives", f"{s['true_positives']} / {s['false_positives']}"),
+        ("false negatives (missed failures)", s["false_negatives"]),
+        ("correction steps", s["correction_steps"]),
+        ("look-ahead steps simulated", human.get("lookahead_steps", 0)),
+        ("re-clones", s["reclones"]),
+        ("final beta", s.get("final_beta", "")),
+    ]
+    if "eval" in s:
+        rows.append(
+            (
+                f"held-out success, {s['eval']['episodes']} episodes, no interventions",
+                f"{s['eval']['success_rate']:.1%}",
+            )
+        )
+    rows.append(("wall time (s)", s.get("wall_s", "")))
+    lines = [f"# FIRE on {s['task']}", "", "| | |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in rows]
+    lines += [
+        "",
+        f"Final policy (LeRobot format): `{s['final_checkpoint']}`",
+        "",
+        "![success curves](success_curves.png)",
+        "",
+    ]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
 @draccus.wrap()
 def run_cli(cfg: RunConfig) -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     _interrupt_on_sigterm()
     summary = run(cfg)
     print(json.dumps({k: v for k, v in summary.items() if k != "human"}, indent=2))
-    print(f"Run directory: {cfg.output_dir}\nPlot: {summary['plot']}")
+    print(f"Run directory: {cfg.output_dir}\nReport: {summary['report']}\nPlot: {summary['plot']}")
 
 
 def main() -> None:
