@@ -163,9 +163,9 @@ class PickAndPlace6DofExpert(ScriptedExpert):
             return np.array([*self._motion([*grasp_xy, grasp_z], target_yaw, rot), CLOSE])
         if ready:
             return np.array([*self._motion([*grasp_xy, grasp_z], target_yaw, rot), OPEN])
-        if low and (opening < 0.9 or xy_err < 0.08):
-            # Low but not ready: half-closed fingers, or next to the block and not over it.
-            # Up first (opening), so that the fingers do not push the block.
+        if low and (opening < 0.9 or xy_err < 0.15):
+            # Low but not ready: half-closed fingers, or within 15 cm of the block and not over
+            # it. Up first (opening), so that the fingers do not sweep into the block.
             return np.array([*self._motion([*e[:2], HOVER_Z], target_yaw, rot), OPEN])
         return np.array([*self._motion([*grasp_xy, HOVER_Z], target_yaw, rot), OPEN])
 
