@@ -3,7 +3,8 @@ PYTHON ?= python3.12
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test lint format bench
+.PHONY: run demos test lint format bench
+RUN_DIR ?= outputs/main_$(shell date +%Y%m%d_%H%M%S)
 
 $(BIN)/.installed: pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -11,11 +12,17 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -e ".[dev]"
 	@touch $@
 
+# Main job: FIRE on PushingXY with the simulated human (about 10-15 minutes here).
 run: $(BIN)/.installed
-	$(BIN)/lerobot-fire-report --output_dir=outputs/demos
+	HF_HUB_OFFLINE=1 $(BIN)/lerobot-fire-run --config_path=configs/pushing_xy.yaml \
+		--budget.env_steps=20000 --output_dir=$(RUN_DIR)
+
+# Scripted demonstrations on all three tasks with a short report (the pre-FIRE main job).
+demos: $(BIN)/.installed
+	HF_HUB_OFFLINE=1 $(BIN)/lerobot-fire-report --output_dir=outputs/demos
 
 test: $(BIN)/.installed
-	$(BIN)/pytest -q
+	HF_HUB_OFFLINE=1 $(BIN)/pytest -q
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
