@@ -309,3 +309,68 @@ def test_bc_equal_data_accounting_cut_and_whole(tmp_path):
     assert saved["accounting"]["samples"] == 60
     assert (tmp_path / "bc" / "pretrained_model" / "model.safetensors").exists()
     assert isinstance(summary["policy"], FirePolicy)
+
+
+# -- lerobot-fire-eval on a tiny run ----------------------------------------------------------------
+def test_eval_cli_on_a_tiny_run(tmp_path):
+    from lerobot_fire.cli.eval import EvalConfig, evaluate_run
+    from lerobot_fire.cli.run import DemoArgs, HumanArgs, RunConfig, run
+    from lerobot_fire.humans import SimulatedHumanConfig
+    from lerobot_fire.loop.algorithm import LoopConfig
+    from lerobot_fire.loop.session import Budget
+
+    run_dir = tmp_path / "run"
+    run(
+        RunConfig(
+            demos=DemoArgs(num_episodes=2, expert=ExpertConfig(noise=0.5)),
+            policy=PolicyArgs(actor_hidden_dims=[16], discriminator_hidden_dims=[16], beta=3),
+            loop=LoopConfig(warmup_policy_pairs=40, reclone_every=30),
+            trainer=TrainerConfig(
+                batch_size=16, updates_per_episode=3, clone_max_epochs=3, clone_patience=1
+            ),
+            human=HumanArgs(simulated=SimulatedHumanConfig(notice_every=5)),
+            budget=Budget(env_steps=None, episodes=5),
+            checkpoint_fractions=[0.2, 0.6],
+            eval_episodes=0,
+            output_dir=str(run_dir),
+        ),
+        progress=False,
+    )
+    fast = TrainerConfig(batch_size=16, clone_max_epochs=2, clone_patience=1)
+    cfg = EvalConfig(
+        run_dir=str(run_dir),
+        fractions=[0.2, 0.6],
+        episodes=3,
+        ensemble_members=2,
+        ensemble_trainer=fast,
+        mean_d_fraction=0.6,
+        bc=True,
+        bc_eval_episodes=1,
+        bc_trainer=fast,
+        progress=False,
+    )
+    summary = evaluate_run(cfg)
+    out = run_dir / "eval"
+    for name in ("roc.json", "roc.png", "mean_d.json", "mean_d.png", "summary.json"):
+        assert (out / name).exists(), name
+    assert (out / "success_vs_expert_samples.png").exists()
+    roc = json.loads((out / "roc.json").read_text())
+    assert set(roc["snapshots"]) == {"20%", "60%"}
+    state = torch.load(run_dir / "state" / "loop_state.pt", weights_only=False)
+    demos = state["counters"]["demo_samples"]
+    for res in roc["snapshots"].values():
+        assert res["episodes"] == 3 and "ensemble" in res and "or" in res
+        meta = json.loads(
+            (run_dir / "checkpoints" / res["snapshot"]["name"] / "checkpoint.json").read_text()
+        )
+        # The ensemble trained on D_E as of the snapshot: demos + the loop's expert samples.
+        assert res["snapshot"]["expert_samples"] == demos + meta["expert_samples"]
+        ens = json.loads(
+            (out / "snapshots" / res["snapshot"]["name"] / "ensemble" / "ensemble.json").read_text()
+        )
+        assert ens["expert_pairs"] == res["snapshot"]["expert_samples"]
+    for row in summary["bc"]:
+        assert row["bc_accounting"]["samples"] == row["expert_samples"]
+    # Re-running reuses the snapshot results (resumable) and gives the same summary.
+    again = evaluate_run(cfg)
+    assert again["auc"] == summary["auc"]

@@ -1,0 +1,344 @@
+"""``lerobot-fire-eval``: failure prediction (ROC, AUC, mean D) of a FIRE run's snapshots.
+
+For each snapshot of ``--run_dir`` at ``--fractions`` of its budget (default 20, 50 and 70 %):
+the policy and D of that checkpoint run ``--episodes`` (default 200) seeded episodes to the
+end without intervention; an ensemble of ``--ensemble_members`` (default 10) BC actors is
+trained on the run's expert pairs *as of that snapshot* (demonstrations + corrections +
+last pairs: the first ``demo_samples + expert_samples`` pairs of the run's append-only D_E)
+and its doubt is recorded alongside. Per-episode ROC curves and AUCs for FIRE over beta,
+ensemble doubt over its threshold and FIRE OR ensemble (see ``lerobot_fire.evaluation.roc``),
+and mean D per time step for successful and failed episodes.
+
+With ``--bc=true`` it also trains BC on equal data (``lerobot_fire.baselines.bc_equal_data``)
+for every snapshot's number of expert samples and plots held-out success against expert
+samples for FIRE's snapshots (their ROC episodes are exactly such an evaluation) and BC.
+
+Writes to ``--output_dir`` (default ``<run_dir>/eval``)::
+
+    roc.json  roc.png                    all snapshots' ROC results, one panel each
+    mean_d.json  mean_d.png              mean D per step, snapshot nearest 70 %
+    snapshots/<NNNNNN>/traces.json       the per-step D / doubt of every episode
+    snapshots/<NNNNNN>/result.json       that snapshot's evaluation
+    snapshots/<NNNNNN>/ensemble/         the trained ensemble (reused when re-run)
+    bc/<NNNNNN>/result.json  success_vs_expert_samples.{json,png}   (with --bc=true)
+
+Re-running skips snapshots whose result.json exists (``--overwrite=true`` redoes them).
+
+Example::
+
+    lerobot-fire-eval --run_dir=outputs/fire_pushing_xy_seed0
+    lerobot-fire-eval --run_dir=outputs/fire_pushing_xy_seed0 --episodes=50 --bc=true
+"""
+
+import json
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import draccus
+import gymnasium as gym
+import numpy as np
+import torch
+
+from lerobot_fire.baselines.bc_equal_data import bc_on_equal_data, run_expert_config
+from lerobot_fire.baselines.ensemble import BCEnsemble, train_ensemble
+from lerobot_fire.cli.common import write_json
+from lerobot_fire.envs import gym_id
+from lerobot_fire.evaluation.roc import (
+    EpisodeTrace,
+    evaluate_traces,
+    load_traces,
+    plot_mean_d,
+    plot_roc,
+    rollout_traces,
+    save_traces,
+)
+from lerobot_fire.loop.buffers import PairBuffer
+from lerobot_fire.loop.normalization import Normalization
+from lerobot_fire.loop.session import PolicyArgs
+from lerobot_fire.loop.trainer import TrainerConfig
+from lerobot_fire.policies.fire.modeling_fire import FirePolicy
+
+# Evaluation episodes use seeds apart from the demos (0..), loop (100k..) and held-out (1M..).
+ROC_SEED_OFFSET = 2_000_000
+
+
+@dataclass
+class EvalConfig:
+    run_dir: str = ""
+    output_dir: str | None = None  # default <run_dir>/eval
+    fractions: list[float] = field(default_factory=lambda: [0.2, 0.5, 0.7])
+    episodes: int = 200
+    ensemble: bool = True  # train the doubt ensemble per snapshot (ensemble and OR curves)
+    ensemble_members: int = 10
+    ensemble_bootstrap: bool = False  # default: same data, different initialisations (paper)
+    ensemble_trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    mean_d_fraction: float = 0.7  # the snapshot for the mean-D plot (FIRE.md: about 70 %)
+    bc: bool = False  # also BC on equal data at each snapshot's expert samples
+    bc_eval_episodes: int | None = None  # default: --episodes
+    bc_trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    torch_threads: int = 1
+    overwrite: bool = False
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.run_dir:
+            raise ValueError("--run_dir is required (a lerobot-fire-run output directory).")
+        if self.output_dir is None:
+            self.output_dir = str(Path(self.run_dir) / "eval")
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {self.episodes}.")
+        if self.ensemble and self.ensemble_members < 2:
+            raise ValueError("--ensemble_members must be >= 2 (doubt is a variance).")
+
+
+def find_snapshots(run_dir: Path, fractions: list[float]) -> list[dict]:
+    """For each fraction, the checkpoint saved for it (else the nearest by budget fraction)."""
+    metas = []
+    for path in sorted((run_dir / "checkpoints").glob("*/checkpoint.json")):
+        meta = json.loads(path.read_text())
+        meta["name"] = path.parent.name
+        meta["path"] = str(path.parent / "pretrained_model")
+        metas.append(meta)
+    if not metas:
+        raise FileNotFoundError(
+            f"{run_dir}/checkpoints holds no checkpoint.json; is it a lerobot-fire-run directory "
+            "with checkpoint_fractions set, and has the run reached the first one?"
+        )
+    out = []
+    for f in fractions:
+        exact = [m for m in metas if any(abs(x - f) < 1e-9 for x in m.get("fractions", []))]
+        best = exact[0] if exact else min(metas, key=lambda m: abs(m["budget_fraction"] - f))
+        out.append({**best, "fraction": f, "label": f"{round(100 * f)}%"})
+    return out
+
+
+def load_run_state(run_dir: Path) -> tuple[dict, dict, PairBuffer | None]:
+    """The run config, its normalization stats, and its D_E (None without a saved state)."""
+    cfg = json.loads((run_dir / "run_config.json").read_text())
+    stats_raw = json.loads((run_dir / "state" / "stats.json").read_text())
+    stats = {k: {s: np.asarray(v) for s, v in d.items()} for k, d in stats_raw.items()}
+    state_path = run_dir / "state" / "loop_state.pt"
+    expert = None
+    if state_path.exists():
+        state = torch.load(state_path, weights_only=False)
+        states = np.asarray(state["expert_pairs"]["states"])
+        actions = np.asarray(state["expert_pairs"]["actions"])
+        expert = PairBuffer(states.shape[1], actions.shape[1], capacity=max(1, len(states)))
+        expert.load_state_dict({"states": states, "actions": actions})
+        cfg["_demo_samples"] = int(state["counters"]["demo_samples"])
+    return cfg, stats, expert
+
+
+def expert_prefix(expert: PairBuffer, n: int) -> PairBuffer:
+    """The first ``n`` pairs of D_E: D_E as it was when it had ``n`` pairs (it only grows)."""
+    if n > len(expert):
+        raise ValueError(
+            f"the snapshot had {n} expert pairs but the run's saved D_E has only {len(expert)}."
+        )
+    out = PairBuffer(expert.states.shape[1], expert.actions.shape[1], capacity=max(1, n))
+    out.load_state_dict({"states": expert.states[:n], "actions": expert.actions[:n]})
+    return out
+
+
+def evaluate_run(cfg: EvalConfig) -> dict:
+    torch.set_num_threads(cfg.torch_threads)
+    run_dir, out = Path(cfg.run_dir), Path(cfg.output_dir)
+    run_cfg, stats, expert = load_run_state(run_dir)
+    task, seed = run_cfg["env"]["task"], int(run_cfg["seed"])
+    demo_samples = run_cfg.get("_demo_samples", 0)
+    if cfg.ensemble and expert is None:
+        raise FileNotFoundError(
+            f"{run_dir}/state/loop_state.pt is missing: the ensemble needs the run's expert pairs "
+            "(or pass --ensemble=false)."
+        )
+    snapshots = find_snapshots(run_dir, cfg.fractions)
+    seeds = list(range(seed + ROC_SEED_OFFSET, seed + ROC_SEED_OFFSET + cfg.episodes))
+    env = gym.make(gym_id(task))
+    results: dict[str, dict] = {}
+    timings: dict[str, float] = {}
+    try:
+        for snap in snapshots:
+            snap_dir = out / "snapshots" / snap["name"]
+            result_path = snap_dir / "result.json"
+            if result_path.exists() and not cfg.overwrite:
+                results[snap["label"]] = json.loads(result_path.read_text())
+                continue
+            started = time.perf_counter()
+            policy = FirePolicy.from_pretrained(snap["path"])
+            policy.eval()
+            norm = Normalization(policy.config, stats)
+            n_expert = demo_samples + int(snap["expert_samples"])
+            ensemble, ensemble_info = None, None
+            if cfg.ensemble:
+                ens_dir = snap_dir / "ensemble"
+                if (ens_dir / "ensemble.json").exists() and not cfg.overwrite:
+                    ensemble = BCEnsemble.load(ens_dir)
+                else:
+                    ensemble, ensemble_info = train_ensemble(
+                        policy.config,
+                        expert_prefix(expert, n_expert),
+                        members=cfg.ensemble_members,
+                        seed=seed,
+                        trainer_config=cfg.ensemble_trainer,
+                        bootstrap=cfg.ensemble_bootstrap,
+                    )
+                    ensemble.save(ens_dir)
+            traces = rollout_traces(
+                env,
+                policy,
+                norm,
+                seeds,
+                ensemble,
+                progress=cfg.progress,
+                desc=f"ROC {snap['label']} ({snap['name']})",
+            )
+            snap_dir.mkdir(parents=True, exist_ok=True)
+            save_traces(traces, snap_dir / "traces.json")
+            result = evaluate_traces(
+                traces, policy.failure_predictor.threshold, policy.failure_predictor.beta
+            )
+            result["snapshot"] = {
+                k: snap[k]
+                for k in ("name", "fraction", "budget_fraction", "episode", "env_steps")
+                if k in snap
+            }
+            result["snapshot"]["expert_samples"] = n_expert  # demos included
+            result["seeds"] = [seeds[0], seeds[-1]]
+            if ensemble_info is not None:
+                result["ensemble_training"] = ensemble_info
+            result["wall_s"] = round(time.perf_counter() - started, 1)
+            write_json(result_path, result)
+            results[snap["label"]] = result
+            timings[snap["label"]] = result["wall_s"]
+    finally:
+        env.close()
+
+    write_json(out / "roc.json", {"task": task, "run_dir": str(run_dir), "snapshots": results})
+    plot_roc(results, out / "roc.png", title=f"{task}: per-episode failure prediction")
+    label = min(
+        results, key=lambda k: abs(results[k]["snapshot"]["fraction"] - cfg.mean_d_fraction)
+    )
+    write_json(
+        out / "mean_d.json",
+        {"snapshot": results[label]["snapshot"], **results[label]["mean_d"]},
+    )
+    plot_mean_d(
+        results[label],
+        out / "mean_d.png",
+        title=f"{task}, snapshot {label}",
+        threshold=results[label]["threshold"],
+    )
+    summary = {
+        "task": task,
+        "output_dir": str(out),
+        "auc": {
+            k: {
+                "fire": r["fire"]["auc"],
+                "ensemble": r.get("ensemble", {}).get("auc"),
+                "or_envelope": r.get("or", {}).get("envelope", {}).get("auc"),
+                "or_fixed_beta": r.get("or", {}).get("fixed_beta", {}).get("auc"),
+            }
+            for k, r in results.items()
+        },
+        "success_rate": {k: r["success_rate"] for k, r in results.items()},
+        "wall_s": timings,
+    }
+    if cfg.bc:
+        summary["bc"] = bc_at_snapshots(cfg, run_dir, run_cfg, task, seed, results)
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def bc_at_snapshots(
+    cfg: EvalConfig, run_dir: Path, run_cfg: dict, task: str, seed: int, results: dict
+) -> list[dict]:
+    """BC on equal data at each snapshot's expert samples, and the success-vs-samples plot."""
+    out = Path(cfg.output_dir)
+    expert_cfg = run_expert_config(run_dir)
+    policy_raw = dict(run_cfg.get("policy", {}))
+    policy_args = PolicyArgs(**policy_raw) if policy_raw else PolicyArgs()
+    episodes = cfg.bc_eval_episodes or cfg.episodes
+    rows = []
+    for label, r in results.items():
+        n = int(r["snapshot"]["expert_samples"])
+        bc_dir = out / "bc" / r["snapshot"]["name"]
+        path = bc_dir / "result.json"
+        if path.exists() and not cfg.overwrite:
+            bc = json.loads(path.read_text())
+        else:
+            started = time.perf_counter()
+            bc = bc_on_equal_data(
+                task,
+                n,
+                seed=seed,
+                expert_config=expert_cfg,
+                policy_args=policy_args,
+                trainer_config=cfg.bc_trainer,
+                eval_episodes=episodes,
+                output_dir=bc_dir,
+                progress=cfg.progress,
+            )
+            bc.pop("policy"), bc.pop("stats")
+            bc["wall_s"] = round(time.perf_counter() - started, 1)
+            write_json(path, bc)
+        rows.append(
+            {
+                "snapshot": label,
+                "expert_samples": n,
+                "fire_success_rate": r["success_rate"],
+                "fire_episodes": r["episodes"],
+                "bc_success_rate": bc["eval"]["success_rate"],
+                "bc_episodes": bc["eval"]["episodes"],
+                "bc_accounting": {k: v for k, v in bc["accounting"].items() if k != "seeds"},
+            }
+        )
+    write_json(out / "success_vs_expert_samples.json", rows)
+    plot_success_vs_samples(rows, out / "success_vs_expert_samples.png", task)
+    return rows
+
+
+def plot_success_vs_samples(rows: list[dict], path: Path, task: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = sorted(rows, key=lambda r: r["expert_samples"])
+    x = [r["expert_samples"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    ax.plot(x, [r["fire_success_rate"] for r in rows], "o-", label="FIRE snapshot")
+    ax.plot(x, [r["bc_success_rate"] for r in rows], "s--", label="BC, equal demo data")
+    for r in rows:
+        ax.annotate(r["snapshot"], (r["expert_samples"], r["fire_success_rate"]), fontsize=7)
+    ax.set_xlabel("expert (s, a) samples, demos included")
+    ax.set_ylabel("success rate, no intervention")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(task, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return Path(path)
+
+
+def traces_of(out_dir: Path, snapshot: str) -> list[EpisodeTrace]:
+    """The recorded traces of one evaluated snapshot (for re-analysis without re-running)."""
+    return load_traces(Path(out_dir) / "snapshots" / snapshot / "traces.json")
+
+
+@draccus.wrap()
+def eval_cli(cfg: EvalConfig) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    summary = evaluate_run(cfg)
+    print(json.dumps(summary, indent=2, default=str))
+
+
+def main() -> None:
+    eval_cli()
+
+
+if __name__ == "__main__":
+    main()
