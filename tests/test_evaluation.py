@@ -23,15 +23,18 @@ from lerobot_fire.evaluation.roc import (
     count,
     ensemble_roc,
     episode_labels,
+    evaluate_snapshot,
     evaluate_traces,
     fire_fires,
     fire_roc,
+    load_traces,
     longest_low_run,
     mean_d_per_step,
     or_roc,
     plot_mean_d,
     plot_roc,
     rollout_traces,
+    save_traces,
     upper_left_envelope,
 )
 from lerobot_fire.experts import ExpertConfig, make_expert
@@ -253,8 +256,11 @@ def test_train_ensemble_save_load_and_rollout(tmp_path):
         for t in traces:
             assert 1 <= t.steps <= 70 and len(t.doubt) == t.steps
             assert all(0.0 <= d <= 1.0 for d in t.d)
-        result = evaluate_traces(traces, 0.5, checkpoint_beta=20)
-        json.dumps(result, allow_nan=False)
+        snap = evaluate_snapshot(env, policy, norm, [100, 101], ensemble, progress=False)
+        assert [t.d for t in snap.traces] == [t.d for t in traces]  # seeded, deterministic
+        assert snap.result["fire_at_checkpoint_beta"]["beta"] == policy.failure_predictor.beta
+        json.dumps(snap.result, allow_nan=False)
+        assert load_traces(save_traces(traces, tmp_path / "t.json")) == traces
     finally:
         env.close()
 

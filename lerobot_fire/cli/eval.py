@@ -46,9 +46,7 @@ from lerobot_fire.baselines.ensemble import BCEnsemble, train_ensemble
 from lerobot_fire.cli.common import write_json
 from lerobot_fire.envs import gym_id
 from lerobot_fire.evaluation.roc import (
-    EpisodeTrace,
     evaluate_traces,
-    load_traces,
     plot_mean_d,
     plot_roc,
     rollout_traces,
@@ -322,11 +320,6 @@ def plot_success_vs_samples(rows: list[dict], path: Path, task: str) -> Path:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return Path(path)
-
-
-def traces_of(out_dir: Path, snapshot: str) -> list[EpisodeTrace]:
-    """The recorded traces of one evaluated snapshot (for re-analysis without re-running)."""
-    return load_traces(Path(out_dir) / "snapshots" / snapshot / "traces.json")
 
 
 @draccus.wrap()

@@ -23,7 +23,8 @@ Operating points.
   beats on both TPR and FPR, joined by straight lines). The grid contains each single
   predictor's curve (one of the two switched off), so the envelope's AUC is >= both by
   construction; for a like-for-like view we also report ``fixed_beta``: beta fixed at the
-  checkpoint's (adapted) beta and tau swept.
+  checkpoint's (adapted) beta and tau swept. That curve starts at FIRE alone at that beta
+  (tau off), so below FIRE's FPR it is only the closing straight line to (0, 0).
 
 AUC. Each curve is closed with the trivial points (0, 0) (never fire) and (1, 1) (always
 fire) and integrated with ``sklearn.metrics.auc`` (trapezoids). For FIRE this equals
