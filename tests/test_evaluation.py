@@ -380,3 +380,16 @@ def test_eval_cli_on_a_tiny_run(tmp_path):
     # Re-running reuses the snapshot results (resumable) and gives the same summary.
     again = evaluate_run(cfg)
     assert again["auc"] == summary["auc"]
+
+
+def test_eval_cli_help_and_missing_run_dir(tmp_path, capsys):
+    import draccus
+
+    from lerobot_fire.cli.eval import EvalConfig, evaluate_run
+
+    with pytest.raises(SystemExit) as exit_info:
+        draccus.parse(EvalConfig, args=["--help"])
+    assert exit_info.value.code == 0
+    assert "--run_dir" in capsys.readouterr().out
+    with pytest.raises(FileNotFoundError, match="run_config.json"):
+        evaluate_run(EvalConfig(run_dir=str(tmp_path)))

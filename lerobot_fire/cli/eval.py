@@ -72,7 +72,9 @@ class EvalConfig:
     ensemble_members: int = 10
     ensemble_bootstrap: bool = False  # default: same data, different initialisations (paper)
     ensemble_trainer: TrainerConfig = field(default_factory=TrainerConfig)
-    mean_d_fraction: float = 0.7  # the snapshot for the mean-D plot (FIRE.md: about 70 %)
+    mean_d_fraction: float = (
+        0.7  # the snapshot for the mean-D plot (FIRE.md: about 70 percent of the run)
+    )
     bc: bool = False  # also BC on equal data at each snapshot's expert samples
     bc_eval_episodes: int | None = None  # default: --episodes
     bc_trainer: TrainerConfig = field(default_factory=TrainerConfig)
@@ -81,9 +83,8 @@ class EvalConfig:
     progress: bool = True
 
     def __post_init__(self) -> None:
-        if not self.run_dir:
-            raise ValueError("--run_dir is required (a lerobot-fire-run output directory).")
-        if self.output_dir is None:
+        # --run_dir is checked in evaluate_run, so that --help works without one.
+        if self.run_dir and self.output_dir is None:
             self.output_dir = str(Path(self.run_dir) / "eval")
         if self.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {self.episodes}.")
@@ -141,8 +142,14 @@ def expert_prefix(expert: PairBuffer, n: int) -> PairBuffer:
 
 
 def evaluate_run(cfg: EvalConfig) -> dict:
+    if not cfg.run_dir or not (Path(cfg.run_dir) / "run_config.json").exists():
+        raise FileNotFoundError(
+            f"--run_dir={cfg.run_dir!r} is not a lerobot-fire-run output directory "
+            "(no run_config.json); pass the directory a FIRE run wrote."
+        )
     torch.set_num_threads(cfg.torch_threads)
-    run_dir, out = Path(cfg.run_dir), Path(cfg.output_dir)
+    run_dir = Path(cfg.run_dir)
+    out = Path(cfg.output_dir) if cfg.output_dir else run_dir / "eval"
     run_cfg, stats, expert = load_run_state(run_dir)
     task, seed = run_cfg["env"]["task"], int(run_cfg["seed"])
     demo_samples = run_cfg.get("_demo_samples", 0)
@@ -253,7 +260,7 @@ def bc_at_snapshots(
     cfg: EvalConfig, run_dir: Path, run_cfg: dict, task: str, seed: int, results: dict
 ) -> list[dict]:
     """BC on equal data at each snapshot's expert samples, and the success-vs-samples plot."""
-    out = Path(cfg.output_dir)
+    out = Path(cfg.output_dir) if cfg.output_dir else run_dir / "eval"
     expert_cfg = run_expert_config(run_dir)
     policy_raw = dict(run_cfg.get("policy", {}))
     policy_args = PolicyArgs(**policy_raw) if policy_raw else PolicyArgs()
