@@ -1,5 +1,6 @@
 """Failure-prediction evaluation (ROC per episode), ensemble doubt, and BC on equal data."""
 
+import dataclasses
 import json
 import math
 
@@ -379,7 +380,12 @@ def test_eval_cli_on_a_tiny_run(tmp_path):
         assert row["bc_accounting"]["samples"] == row["expert_samples"]
     # Re-running reuses the snapshot results (resumable) and gives the same summary.
     again = evaluate_run(cfg)
-    assert again["auc"] == summary["auc"]
+    assert again["auc"] == summary["auc"] and again["wall_s"] == {}
+    # Other settings redo the episodes; the saved ensembles (same members, same D_E) are reused.
+    more = evaluate_run(dataclasses.replace(cfg, episodes=4, bc=False))
+    assert set(more["wall_s"]) == {"20%", "60%"}
+    for res in json.loads((out / "roc.json").read_text())["snapshots"].values():
+        assert res["episodes"] == 4 and "ensemble_training" not in res
 
 
 def test_eval_cli_help_and_missing_run_dir(tmp_path, capsys):

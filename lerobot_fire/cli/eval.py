@@ -22,7 +22,8 @@ Writes to ``--output_dir`` (default ``<run_dir>/eval``)::
     snapshots/<NNNNNN>/ensemble/         the trained ensemble (reused when re-run)
     bc/<NNNNNN>/result.json  success_vs_expert_samples.{json,png}   (with --bc=true)
 
-Re-running skips snapshots whose result.json exists (``--overwrite=true`` redoes them).
+Re-running skips snapshots whose result.json exists with the same episodes and ensemble
+size (``--overwrite=true`` redoes them; a saved ensemble is reused unless overwriting).
 
 Example::
 
@@ -168,8 +169,12 @@ def evaluate_run(cfg: EvalConfig) -> dict:
             snap_dir = out / "snapshots" / snap["name"]
             result_path = snap_dir / "result.json"
             if result_path.exists() and not cfg.overwrite:
-                results[snap["label"]] = json.loads(result_path.read_text())
-                continue
+                done = json.loads(result_path.read_text())
+                if done.get("seeds") == [seeds[0], seeds[-1]] and done.get("ensemble_members") == (
+                    cfg.ensemble_members if cfg.ensemble else None
+                ):
+                    results[snap["label"]] = done
+                    continue
             started = time.perf_counter()
             policy = FirePolicy.from_pretrained(snap["path"])
             policy.eval()
@@ -178,7 +183,15 @@ def evaluate_run(cfg: EvalConfig) -> dict:
             ensemble, ensemble_info = None, None
             if cfg.ensemble:
                 ens_dir = snap_dir / "ensemble"
-                if (ens_dir / "ensemble.json").exists() and not cfg.overwrite:
+                saved = ens_dir / "ensemble.json"
+                reuse = saved.exists() and not cfg.overwrite
+                if reuse:
+                    meta = json.loads(saved.read_text())
+                    reuse = (
+                        meta.get("members") == cfg.ensemble_members
+                        and meta.get("expert_pairs") == n_expert
+                    )
+                if reuse:
                     ensemble = BCEnsemble.load(ens_dir)
                 else:
                     ensemble, ensemble_info = train_ensemble(
@@ -211,6 +224,7 @@ def evaluate_run(cfg: EvalConfig) -> dict:
             }
             result["snapshot"]["expert_samples"] = n_expert  # demos included
             result["seeds"] = [seeds[0], seeds[-1]]
+            result["ensemble_members"] = len(ensemble) if ensemble is not None else None
             if ensemble_info is not None:
                 result["ensemble_training"] = ensemble_info
             result["wall_s"] = round(time.perf_counter() - started, 1)
