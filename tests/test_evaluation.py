@@ -367,6 +367,7 @@ def test_eval_cli_on_a_tiny_run(tmp_path):
     demos = state["counters"]["demo_samples"]
     for res in roc["snapshots"].values():
         assert res["episodes"] == 3 and "ensemble" in res and "or" in res
+        assert isinstance(res["snapshot"]["warmed_up"], bool)
         meta = json.loads(
             (run_dir / "checkpoints" / res["snapshot"]["name"] / "checkpoint.json").read_text()
         )

@@ -142,6 +142,15 @@ def expert_prefix(expert: PairBuffer, n: int) -> PairBuffer:
     return out
 
 
+def warmed_up_by_episode(run_dir: Path) -> dict[int, bool]:
+    """Whether D had been trained by the end of each episode (from metrics.jsonl)."""
+    path = run_dir / "metrics.jsonl"
+    if not path.exists():
+        return {}
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return {int(r["episode"]): bool(r.get("warmed_up")) for r in rows}
+
+
 def evaluate_run(cfg: EvalConfig) -> dict:
     if not cfg.run_dir or not (Path(cfg.run_dir) / "run_config.json").exists():
         raise FileNotFoundError(
@@ -160,6 +169,7 @@ def evaluate_run(cfg: EvalConfig) -> dict:
             "(or pass --ensemble=false)."
         )
     snapshots = find_snapshots(run_dir, cfg.fractions)
+    warmed = warmed_up_by_episode(run_dir)
     seeds = list(range(seed + ROC_SEED_OFFSET, seed + ROC_SEED_OFFSET + cfg.episodes))
     env = gym.make(gym_id(task))
     results: dict[str, dict] = {}
@@ -223,6 +233,8 @@ def evaluate_run(cfg: EvalConfig) -> dict:
                 if k in snap
             }
             result["snapshot"]["expert_samples"] = n_expert  # demos included
+            # Before warm-up D has never been trained, and its ROC means nothing.
+            result["snapshot"]["warmed_up"] = warmed.get(snap.get("episode"))
             result["seeds"] = [seeds[0], seeds[-1]]
             result["ensemble_members"] = len(ensemble) if ensemble is not None else None
             if ensemble_info is not None:

@@ -402,7 +402,8 @@ def plot_roc(results: dict[str, dict], out_path: Path, title: str = "") -> Path:
             if p["fpr"] is not None and p["tpr"] is not None:
                 ax.scatter([p["fpr"]], [p["tpr"]], color="k", zorder=3, s=15)
         ax.plot([0, 1], [0, 1], ":", color="grey", lw=0.8)
-        ax.set_title(f"{label}: {res['failures']} failed / {res['episodes']} ep", fontsize=9)
+        note = " (D untrained)" if res.get("snapshot", {}).get("warmed_up") is False else ""
+        ax.set_title(f"{label}: {res['failures']} failed / {res['episodes']} ep{note}", fontsize=9)
         ax.set_xlabel("false positive rate")
         ax.set_xlim(-0.02, 1.02)
         ax.set_ylim(-0.02, 1.02)
