@@ -322,3 +322,37 @@ def test_hard_kill_loses_no_finished_episode(tmp_path):
     run(cfg, progress=False)
     ds = LeRobotDataset("local/fire_pushing_xy_session", root=out / "dataset")
     assert ds.num_episodes >= journaled  # every finished episode survived, then one more was added
+
+
+def test_demonstrations_from_an_existing_dataset(tmp_path):
+    from lerobot_fire.cli.collect import CollectConfig, collect
+    from lerobot_fire.cli.common import DatasetArgs, TaskEnvArgs
+
+    def demos(task, name):
+        collect(
+            CollectConfig(
+                env=TaskEnvArgs(task=task),
+                dataset=DatasetArgs(repo_id=f"local/{name}", root=str(tmp_path / name)),
+                num_episodes=2,
+                seed=5,
+                output_dir=str(tmp_path / f"{name}_run"),
+            ),
+            progress=False,
+        )
+
+    demos("PushingXY-v0", "push")
+    cfg = tiny_config(tmp_path / "run", episodes=1)
+    cfg.demos = DemoArgs(repo_id="local/push", root=str(tmp_path / "push"))
+    summary = run(cfg, progress=False)
+    collected = json.loads((tmp_path / "push_run" / "collect.json").read_text())
+    assert summary["demo_samples"] == collected["frames"]
+
+    demos("PickAndPlaceXY-v0", "pnp")
+    wrong = tiny_config(tmp_path / "wrong", episodes=1)
+    wrong.demos = DemoArgs(repo_id="local/pnp", root=str(tmp_path / "pnp"))
+    with pytest.raises(ValueError, match="does not match PushingXY-v0"):
+        run(wrong, progress=False)
+    missing = tiny_config(tmp_path / "missing", episodes=1)
+    missing.demos = DemoArgs(repo_id="local/nothing", root=str(tmp_path / "nothing"))
+    with pytest.raises(FileNotFoundError, match="--demos.repo_id"):
+        run(missing, progress=False)

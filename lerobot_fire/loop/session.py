@@ -145,24 +145,27 @@ def save_lerobot_checkpoint(policy: FirePolicy, stats: dict, directory: Path) ->
     return directory
 
 
+def demo_frame(obs: dict, action, reward: float, done: bool, success: bool) -> Frame:
+    """A demonstration frame: expert, not an intervention, not scored by D (-1)."""
+    return Frame(
+        obs,
+        np.asarray(action, np.float32),
+        float(reward),
+        done,
+        success,
+        False,
+        True,
+        -1.0,
+        False,
+        0,
+    )
+
+
 def frames_from_expert_episode(env, expert, seed: int) -> tuple[list[Frame], bool]:
     frames: list[Frame] = []
 
     def record(obs, action, reward, done, success):
-        frames.append(
-            Frame(
-                obs,
-                np.asarray(action, np.float32),
-                float(reward),
-                done,
-                success,
-                False,
-                True,
-                -1.0,
-                False,
-                0,
-            )
-        )
+        frames.append(demo_frame(obs, action, reward, done, success))
 
     success, _ = run_expert_episode(env, expert, seed, on_step=record)
     return frames, success
@@ -242,18 +245,7 @@ class FireSession:
             done = bool(np.asarray(row.get("next.done", False)).reshape(-1)[0])
             success = bool(np.asarray(row.get("next.success", False)).reshape(-1)[0])
             reward = float(np.asarray(row.get("next.reward", 0.0)).reshape(-1)[0])
-            frame = Frame(
-                obs,
-                row["action"].astype(np.float32),
-                reward,
-                done,
-                success,
-                False,
-                True,
-                -1.0,
-                False,
-                0,
-            )
+            frame = demo_frame(obs, row["action"], reward, done, success)
             episodes.setdefault(int(row["episode_index"]), []).append(frame)
         return [episodes[k] for k in sorted(episodes)]
 
