@@ -12,7 +12,7 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -e ".[dev]"
 	@touch $@
 
-# Main job: FIRE on PushingXY with the simulated human (about 10-15 minutes here).
+# Main job: FIRE on PushingXY with the simulated human (about 7 minutes here, 20,000 env steps).
 run: $(BIN)/.installed
 	HF_HUB_OFFLINE=1 $(BIN)/lerobot-fire-run --config_path=configs/pushing_xy.yaml \
 		--budget.env_steps=20000 --output_dir=$(RUN_DIR)
