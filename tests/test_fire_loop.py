@@ -356,3 +356,45 @@ def test_demonstrations_from_an_existing_dataset(tmp_path):
     missing.demos = DemoArgs(repo_id="local/nothing", root=str(tmp_path / "nothing"))
     with pytest.raises(FileNotFoundError, match="--demos.repo_id"):
         run(missing, progress=False)
+
+
+def test_loop_normalization_matches_lerobot_processors():
+    from lerobot_fire.policies.fire.processor_fire import make_fire_pre_post_processors
+
+    env = gym.make("lerobot_fire/PushingXY-v0")
+    from lerobot_fire.experts import make_expert
+
+    frames, _ = frames_from_expert_episode(env, make_expert(env, ExpertConfig(noise=1.0), 3), 3)
+    env.close()
+    stats = frame_stats(frames)
+    cfg = PolicyArgs().fire_config("PushingXY-v0", stats)
+    norm = Normalization(cfg, stats)
+    torch_stats = {
+        k: {s: torch.as_tensor(v, dtype=torch.float32) for s, v in d.items()}
+        for k, d in stats.items()
+    }
+    pre, post = make_fire_pre_post_processors(cfg, dataset_stats=torch_stats)
+    f = frames[len(frames) // 2]
+    batch = pre(
+        {
+            "observation.state": torch.as_tensor(f.observation["agent_pos"], dtype=torch.float32),
+            "observation.environment_state": torch.as_tensor(
+                f.observation["environment_state"], dtype=torch.float32
+            ),
+            "action": torch.as_tensor(f.action),
+        }
+    )
+    ours = norm.state(f.observation)
+    theirs = torch.cat([batch["observation.state"], batch["observation.environment_state"]], -1)[
+        0
+    ].numpy()
+    # float64 here, float32 in LeRobot: a nearly constant feature (the goal cube) has a tiny std,
+    # which magnifies float32 rounding to ~2e-5 in normalized units.
+    np.testing.assert_allclose(ours, theirs, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(
+        norm.action(f.action), batch["action"][0].numpy(), rtol=1e-5, atol=1e-5
+    )
+    a_n = np.array([[0.3, -0.7]], dtype=np.float32)
+    np.testing.assert_allclose(
+        norm.unnormalize_action(a_n), post(torch.as_tensor(a_n)).numpy(), rtol=1e-5, atol=1e-5
+    )
