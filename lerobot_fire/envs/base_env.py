@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 import math
 import os
 import sys
@@ -87,7 +88,7 @@ class EnvSnapshot:
     extra: dict
 
 
-class FireTaskEnv(gym.Env):
+class FireTaskEnv(gym.Env, abc.ABC):
     """Base class: a subclass builds its objects, randomizes them, and says what it observes."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array", "human"], "render_fps": FPS}
@@ -189,18 +190,21 @@ class FireTaskEnv(gym.Env):
         self._last_wall = 0.0
 
     # -- subclass hooks ----------------------------------------------------------------------
+    @abc.abstractmethod
     def _build_objects(self) -> None:
-        raise NotImplementedError
+        """Create the task's bodies (once per env)."""
 
+    @abc.abstractmethod
     def _randomize_objects(self, rng: np.random.Generator) -> None:
-        raise NotImplementedError
+        """Place the bodies for a new episode from the env's seeded generator."""
 
+    @abc.abstractmethod
     def _observe_parts(self) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """(agent_pos, environment_state) of the current state."""
 
+    @abc.abstractmethod
     def task_distance(self) -> float:
         """The distance the success rule compares with the task's radius."""
-        raise NotImplementedError
 
     def _extra_state(self) -> dict:
         return {}

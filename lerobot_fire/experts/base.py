@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +57,7 @@ class ExpertConfig:
             )
 
 
-class ScriptedExpert:
+class ScriptedExpert(abc.ABC):
     """A controller that can finish its task from any reasonable state.
 
     ``clean_action`` reads the simulator (as a person watching the scene would) and
@@ -92,8 +93,9 @@ class ScriptedExpert:
         low, high = cfg.pace_range
         return float(max(1.0 - cfg.noise * (1.0 - self.rng.uniform(low, high)), 0.05))
 
+    @abc.abstractmethod
     def clean_action(self) -> np.ndarray:
-        raise NotImplementedError
+        """The noise-free action for the current scene."""
 
     def unsolvable_reason(self) -> str | None:
         """Why the task can no longer be finished from this state (None: it can).

@@ -7,6 +7,7 @@ front-ends) can feed events in without a display.
 
 from __future__ import annotations
 
+import abc
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -29,13 +30,14 @@ class Command:
     quit: bool = False
 
 
-class CommandSource:
+class CommandSource(abc.ABC):
     """Polls a device; subclasses map raw events to a Command."""
 
     help_text: str = ""
 
+    @abc.abstractmethod
     def poll(self) -> Command:
-        raise NotImplementedError
+        """What the person asked for since the last poll."""
 
 
 class InteractiveHuman:
