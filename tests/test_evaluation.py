@@ -223,7 +223,7 @@ def tiny_setup(env):
     frames, _ = frames_from_expert_episode(env, make_expert(env, ExpertConfig(noise=0.0), 0), 0)
     stats = frame_stats(frames)
     cfg = PolicyArgs(actor_hidden_dims=[16], discriminator_hidden_dims=[16]).fire_config(
-        "PushingXY-v0", stats
+        "PushingXY-v0"
     )
     norm = Normalization(cfg, stats)
     pairs = PairBuffer(cfg.state_dim, cfg.action_dim)

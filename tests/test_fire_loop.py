@@ -72,7 +72,7 @@ def small_loop(human, d_values, beta=3, warmed=True):
     )
     stats = frame_stats(demos)
     cfg = PolicyArgs(actor_hidden_dims=[16], discriminator_hidden_dims=[16], beta=beta).fire_config(
-        "PushingXY-v0", stats
+        "PushingXY-v0"
     )
     policy = FirePolicy(cfg)
     norm = Normalization(cfg, stats)
@@ -367,7 +367,7 @@ def test_loop_normalization_matches_lerobot_processors():
     frames, _ = frames_from_expert_episode(env, make_expert(env, ExpertConfig(noise=1.0), 3), 3)
     env.close()
     stats = frame_stats(frames)
-    cfg = PolicyArgs().fire_config("PushingXY-v0", stats)
+    cfg = PolicyArgs().fire_config("PushingXY-v0")
     norm = Normalization(cfg, stats)
     torch_stats = {
         k: {s: torch.as_tensor(v, dtype=torch.float32) for s, v in d.items()}

@@ -145,7 +145,7 @@ def bc_on_equal_data(
         )
         frames = [f for ep in episodes for f in ep]
         stats = frame_stats(frames)
-        policy_cfg = (policy_args or PolicyArgs()).fire_config(task, stats)
+        policy_cfg = (policy_args or PolicyArgs()).fire_config(task)
         norm = Normalization(policy_cfg, stats)
         torch.manual_seed(seed)
         policy = FirePolicy(policy_cfg)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_fire.envs import TASK_NAMES, task_spec
+from lerobot_fire.envs import task_spec
 
 
 @dataclass
@@ -49,12 +49,7 @@ def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=2, default=str) + "\n")
 
 
-def config_dict(cfg) -> dict:
-    return asdict(cfg)
-
-
 __all__ = [
-    "TASK_NAMES",
     "DatasetArgs",
     "TaskEnvArgs",
     "default_repo_id",

@@ -17,10 +17,6 @@ def _vector(names) -> dict:
     return {"dtype": "float32", "shape": (len(names),), "names": list(names)}
 
 
-def _flag() -> dict:
-    return {"dtype": "bool", "shape": (1,), "names": None}
-
-
 def dataset_features(
     task: str,
     with_images: bool = False,
@@ -35,8 +31,8 @@ def dataset_features(
         ENV_STATE_KEY: _vector(spec.environment_state_names),
         ACTION_KEY: _vector(spec.action_names),
         REWARD_KEY: {"dtype": "float32", "shape": (1,), "names": None},
-        DONE_KEY: _flag(),
-        SUCCESS_KEY: _flag(),
+        DONE_KEY: flag_feature(),
+        SUCCESS_KEY: flag_feature(),
     }
     if with_images:
         features[IMAGE_KEY] = {
@@ -53,7 +49,7 @@ def dataset_features(
 
 def flag_feature() -> dict:
     """A per-frame boolean, shaped as LeRobot's own flags (``intervention``)."""
-    return _flag()
+    return {"dtype": "bool", "shape": (1,), "names": None}
 
 
 def scalar_feature() -> dict:

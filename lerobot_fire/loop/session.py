@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -88,7 +89,7 @@ class PolicyArgs:
     delta_fp: int = 1
     delta_fn: int = 3
 
-    def fire_config(self, task: str, stats_keys: dict) -> FireConfig:
+    def fire_config(self, task: str) -> FireConfig:
         spec = task_spec(task)
         return FireConfig(
             device="cpu",
@@ -251,7 +252,7 @@ class FireSession:
 
     def _build(self, demos: list[list[Frame]] | None, stats: dict) -> None:
         cfg = self.cfg
-        policy_cfg = cfg.policy.fire_config(self.task, stats)
+        policy_cfg = cfg.policy.fire_config(self.task)
         self.stats = stats
         self.norm = Normalization(policy_cfg, stats)
         torch.manual_seed(cfg.seed)
@@ -282,8 +283,10 @@ class FireSession:
 
     # -- resume state ------------------------------------------------------------------------
     def save_state(self) -> None:
-        tmp = self.state_dir.with_name("state.tmp")
-        tmp.mkdir(parents=True, exist_ok=True)
+        """Write the resume state next to the old one, then swap, so a crash leaves one whole copy."""
+        tmp, old = self.state_dir.with_name("state.tmp"), self.state_dir.with_name("state.old")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
         self.policy.save_pretrained(tmp / "policy")
         torch.save(
             {
@@ -300,14 +303,11 @@ class FireSession:
             tmp / "loop_state.pt",
         )
         (tmp / "stats.json").write_text(json.dumps(_stats_to_json(self.stats)))
-        old = self.state_dir.with_name("state.old")
+        shutil.rmtree(old, ignore_errors=True)
         if self.state_dir.exists():
-            os.replace(self.state_dir, old) if not old.exists() else None
+            os.replace(self.state_dir, old)
         os.replace(tmp, self.state_dir)
-        if old.exists():
-            import shutil
-
-            shutil.rmtree(old)
+        shutil.rmtree(old, ignore_errors=True)
 
     def load_state(self) -> None:
         state = torch.load(self.state_dir / "loop_state.pt", weights_only=False)
