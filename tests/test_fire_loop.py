@@ -165,6 +165,18 @@ def test_last_pair_of_a_successful_episode_goes_to_the_expert_data():
     env.close()
 
 
+def test_every_fifth_episode_s_expert_pairs_are_held_out():
+    # the human drives 3 steps from step 0; episodes 0-3 train, episode 4 is held out
+    loop, env = small_loop(ScriptedHuman(takeovers={0}, hold=3), [0.9] * 200)
+    flags = []
+    for i in range(5):
+        start = len(loop.expert_pairs)
+        loop.run_episode(seed=i)
+        flags.append(set(loop.expert_pairs.validation[start:].tolist()))
+    assert flags == [{False}] * 4 + [{True}]
+    env.close()
+
+
 def test_reclone_every_d_new_expert_samples_and_d_after_warm_up():
     human = ScriptedHuman(answers=[True] * 50, hold=4)
     loop, env = small_loop(human, [0.0] * 10_000, beta=1)

@@ -37,7 +37,7 @@ from tqdm.auto import tqdm
 from lerobot_fire.envs import gym_id, task_spec
 from lerobot_fire.evaluation.rollouts import success_rate
 from lerobot_fire.experts import ExpertConfig, make_expert
-from lerobot_fire.loop.buffers import PairBuffer
+from lerobot_fire.loop.buffers import PairBuffer, is_validation_episode
 from lerobot_fire.loop.normalization import Normalization
 from lerobot_fire.loop.session import (
     PolicyArgs,
@@ -150,9 +150,12 @@ def bc_on_equal_data(
         policy = FirePolicy(policy_cfg)
         policy.eval()
         pairs = PairBuffer(policy_cfg.state_dim, policy_cfg.action_dim, capacity=len(frames))
-        for f in frames:
-            pairs.add(norm.state(f.observation), norm.action(f.action))
-        clone = FireTrainer(policy, trainer_config or TrainerConfig(), seed=seed).clone(pairs)
+        trainer_config = trainer_config or TrainerConfig()
+        for i, episode in enumerate(episodes):  # held out by episode, as a FIRE session does
+            held_out = is_validation_episode(i, trainer_config.clone_validation_fraction)
+            for f in episode:
+                pairs.add(norm.state(f.observation), norm.action(f.action), held_out)
+        clone = FireTrainer(policy, trainer_config, seed=seed).clone(pairs)
         summary: dict = {
             "task": task,
             "seed": seed,

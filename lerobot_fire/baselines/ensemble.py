@@ -6,7 +6,7 @@ tanh output, normalized action space [-1, 1]), all trained on the *same* expert 
 EnsembleDAgger do. Each member is trained exactly like FIRE's full re-clone
 (``FireTrainer.clone``: Adam lr 1e-3, early stopping on a held-out 20 %); its seed sets both
 its initial weights and its trainer's generator, so members also differ in their
-minibatch order and in which 20 % they hold out. ``bootstrap=True`` instead trains each
+minibatch order (they hold out the same episodes, the snapshot's validation episodes). ``bootstrap=True`` instead trains each
 member on a resample (with replacement) of the pairs, the classic bagging variant.
 
 Doubt at a state s: d(s) = || diag(C(s)) ||_2, C(s) the covariance of the K actions
@@ -173,7 +173,7 @@ def _bootstrap(expert: PairBuffer, seed: int) -> PairBuffer:
     idx = rng.integers(0, len(expert), len(expert))
     out = PairBuffer(expert.states.shape[1], expert.actions.shape[1], capacity=len(expert))
     for i in idx:
-        out.add(expert.states[i], expert.actions[i])
+        out.add(expert.states[i], expert.actions[i], bool(expert.validation[i]))
     return out
 
 

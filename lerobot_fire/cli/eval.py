@@ -154,10 +154,10 @@ def load_run_state(run_dir: Path) -> tuple[dict, dict, PairBuffer | None]:
     expert = None
     if state_path.exists():
         state = torch.load(state_path, weights_only=False)
-        states = np.asarray(state["expert_pairs"]["states"])
-        actions = np.asarray(state["expert_pairs"]["actions"])
-        expert = PairBuffer(states.shape[1], actions.shape[1], capacity=max(1, len(states)))
-        expert.load_state_dict({"states": states, "actions": actions})
+        pairs = state["expert_pairs"]
+        state_dim, action_dim = np.shape(pairs["states"])[1], np.shape(pairs["actions"])[1]
+        expert = PairBuffer(state_dim, action_dim, capacity=max(1, len(pairs["states"])))
+        expert.load_state_dict(pairs)
         cfg["_demo_samples"] = int(state["counters"]["demo_samples"])
     return cfg, stats, expert
 
@@ -168,9 +168,7 @@ def expert_prefix(expert: PairBuffer, n: int) -> PairBuffer:
         raise ValueError(
             f"the snapshot had {n} expert pairs but the run's saved D_E has only {len(expert)}."
         )
-    out = PairBuffer(expert.states.shape[1], expert.actions.shape[1], capacity=max(1, n))
-    out.load_state_dict({"states": expert.states[:n], "actions": expert.actions[:n]})
-    return out
+    return expert.subset(n)
 
 
 def warmed_up_by_episode(run_dir: Path) -> dict[int, bool]:

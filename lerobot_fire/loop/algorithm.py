@@ -23,7 +23,7 @@ import torch
 
 from lerobot_fire.humans.base import Human, PolicyContext
 from lerobot_fire.loop.actors import LeRobotActor
-from lerobot_fire.loop.buffers import PairBuffer
+from lerobot_fire.loop.buffers import PairBuffer, is_validation_episode
 from lerobot_fire.loop.finetune import PolicyFinetuner
 from lerobot_fire.loop.normalization import Normalization
 from lerobot_fire.loop.trainer import FireTrainer
@@ -176,6 +176,10 @@ class FireLoop:
         human_drives = False
         correction_steps = 0
         d_values = []
+        # This episode's expert pairs are held out for early stopping, or all trained on.
+        held_out = is_validation_episode(
+            self.counters.episodes, self.trainer.config.clone_validation_fraction
+        )
         for step in range(self.horizon):
             state_n = self.norm.state(obs)
             predicted = False
@@ -232,7 +236,7 @@ class FireLoop:
                 )
             )
             if intervention:
-                self.expert_pairs.add(state_n, action_n)
+                self.expert_pairs.add(state_n, action_n, held_out)
             else:
                 self.policy_pairs.add(state_n, action_n)
             obs = next_obs
@@ -253,7 +257,7 @@ class FireLoop:
                 break
         if result.success and not result.frames[-1].expert:
             # The last pair of a successful episode goes to D_E, whoever produced it.
-            self.expert_pairs.add(*self.policy_pairs.pop_last())
+            self.expert_pairs.add(*self.policy_pairs.pop_last(), held_out)
             result.frames[-1].expert = True
         if self.finetuner is not None:  # D_E as episodes, split where control changes hands
             self.finetuner.episodes.add_expert_runs(result.frames)
@@ -286,7 +290,7 @@ class FireLoop:
             )
             c.discriminator_updates += 1
         if self.finetuner is None:
-            info["bc_loss"] = self.trainer.update_policy(self.expert_pairs, steps)
+            info.update(self.trainer.update_policy(self.expert_pairs, steps))
         else:  # the wrapped policy's own loss
             policy_steps = self.finetuner.config.updates_per_episode
             info["bc_loss"] = self.finetuner.update(steps if policy_steps is None else policy_steps)

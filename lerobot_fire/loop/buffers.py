@@ -6,23 +6,38 @@ import numpy as np
 import torch
 
 
+def is_validation_episode(index: int, fraction: float) -> bool:
+    """Whether episode ``index`` is held out: exactly ``fraction`` of episodes, evenly spread.
+
+    Whole episodes are held out, not single pairs: a pair's neighbours in time are nearly the
+    same pair, so a pair-level split lets the validation loss miss overfitting.
+    """
+    return int((index + 1) * fraction) > int(index * fraction)
+
+
 class PairBuffer:
-    """Append-only; ``pop_last`` moves a pair to the other buffer (the successful last pair)."""
+    """Append-only; ``pop_last`` moves a pair to the other buffer (the successful last pair).
+
+    Each pair carries a ``validation`` flag (its episode is held out for early stopping).
+    """
 
     def __init__(self, state_dim: int, action_dim: int, capacity: int = 4096):
         self._states = np.zeros((capacity, state_dim), dtype=np.float32)
         self._actions = np.zeros((capacity, action_dim), dtype=np.float32)
+        self._validation = np.zeros(capacity, dtype=bool)
         self._size = 0
 
     def __len__(self) -> int:
         return self._size
 
-    def add(self, state: np.ndarray, action: np.ndarray) -> None:
+    def add(self, state: np.ndarray, action: np.ndarray, validation: bool = False) -> None:
         if self._size == len(self._states):
             self._states = np.concatenate([self._states, np.zeros_like(self._states)])
             self._actions = np.concatenate([self._actions, np.zeros_like(self._actions)])
+            self._validation = np.concatenate([self._validation, np.zeros_like(self._validation)])
         self._states[self._size] = state
         self._actions[self._size] = action
+        self._validation[self._size] = validation
         self._size += 1
 
     def pop_last(self) -> tuple[np.ndarray, np.ndarray]:
@@ -39,21 +54,56 @@ class PairBuffer:
     def actions(self) -> np.ndarray:
         return self._actions[: self._size]
 
+    @property
+    def validation(self) -> np.ndarray:
+        return self._validation[: self._size]
+
+    def split(self) -> tuple[np.ndarray, np.ndarray]:
+        """Indices of the training and of the held-out (validation) pairs."""
+        flags = self.validation
+        return np.flatnonzero(~flags), np.flatnonzero(flags)
+
     def sample(
-        self, batch_size: int, generator: torch.Generator
+        self, batch_size: int, generator: torch.Generator, indices: np.ndarray | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        idx = torch.randint(0, self._size, (batch_size,), generator=generator).numpy()
+        """A minibatch with replacement, from all pairs or from ``indices``."""
+        if indices is None:
+            idx = torch.randint(0, self._size, (batch_size,), generator=generator).numpy()
+        else:
+            idx = indices[
+                torch.randint(0, len(indices), (batch_size,), generator=generator).numpy()
+            ]
         return torch.from_numpy(self._states[idx]), torch.from_numpy(self._actions[idx])
 
+    def subset(self, n: int) -> PairBuffer:
+        """A copy of the first ``n`` pairs (D_E as it was when it had ``n`` pairs)."""
+        out = PairBuffer(self._states.shape[1], self._actions.shape[1], capacity=max(1, n))
+        out.load_state_dict(
+            {
+                "states": self.states[:n],
+                "actions": self.actions[:n],
+                "validation": self.validation[:n],
+            }
+        )
+        return out
+
     def state_dict(self) -> dict:
-        return {"states": self.states.copy(), "actions": self.actions.copy()}
+        return {
+            "states": self.states.copy(),
+            "actions": self.actions.copy(),
+            "validation": self.validation.copy(),
+        }
 
     def load_state_dict(self, state: dict) -> None:
+        """Also loads states saved before pairs had a validation flag (all training pairs)."""
         states, actions = np.asarray(state["states"]), np.asarray(state["actions"])
+        validation = np.asarray(state.get("validation", np.zeros(len(states), dtype=bool)))
         self._states = np.zeros((max(len(states) * 2, 4096), states.shape[1]), dtype=np.float32)
         self._actions = np.zeros((len(self._states), actions.shape[1]), dtype=np.float32)
+        self._validation = np.zeros(len(self._states), dtype=bool)
         self._states[: len(states)] = states
         self._actions[: len(actions)] = actions
+        self._validation[: len(validation)] = validation
         self._size = len(states)
 
 

@@ -34,7 +34,7 @@ from lerobot_fire.experts import ExpertConfig, make_expert
 from lerobot_fire.humans.base import Human
 from lerobot_fire.loop.actors import LeRobotActor
 from lerobot_fire.loop.algorithm import Counters, FireLoop, Frame, LoopConfig
-from lerobot_fire.loop.buffers import EpisodeBuffer, PairBuffer
+from lerobot_fire.loop.buffers import EpisodeBuffer, PairBuffer, is_validation_episode
 from lerobot_fire.loop.finetune import FinetuneConfig, PolicyFinetuner
 from lerobot_fire.loop.normalization import Normalization
 from lerobot_fire.loop.recording import SessionRecorder, open_session_dataset
@@ -301,10 +301,12 @@ class FireSession:
             **self._wrapped(policy_cfg),
         )
         if demos is not None:
-            for frames in demos:
+            fraction = cfg.trainer.clone_validation_fraction
+            for i, frames in enumerate(demos):
+                held_out = is_validation_episode(i, fraction)
                 for f in frames:
                     self.expert_pairs.add(
-                        self.norm.state(f.observation), self.norm.action(f.action)
+                        self.norm.state(f.observation), self.norm.action(f.action), held_out
                     )
                 if self.finetuner is not None:
                     self.finetuner.episodes.add_expert_runs(frames)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from lerobot_fire.loop.buffers import PairBuffer
@@ -22,7 +23,10 @@ class TrainerConfig:
     clone_lr: float = 1e-3  # full BC re-clone (paper)
     clone_max_epochs: int = 200  # an epoch is one pass over the training part of D_E
     clone_patience: int = 10  # epochs without validation improvement before stopping
-    clone_validation_fraction: float = 0.2
+    clone_validation_fraction: float = 0.2  # of the expert episodes, held out (whole episodes)
+    # Keep a per-episode policy update only if it does not raise the BC loss on the held-out
+    # expert episodes; without it the T steps after every episode overfit D_E (docs/RESULTS.md).
+    guard_policy_updates: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.clone_validation_fraction < 1.0:
@@ -59,28 +63,61 @@ class FireTrainer:
         self.policy.eval()
         return info
 
-    def update_policy(self, expert: PairBuffer, steps: int) -> float:
-        """``steps`` BC steps on D_E at the small per-episode learning rate."""
+    def _validation_loss(self, expert: PairBuffer, indices: np.ndarray) -> float:
+        with torch.no_grad():
+            s = torch.from_numpy(expert.states[indices])
+            a = torch.from_numpy(expert.actions[indices])
+            return float(self.policy.bc_loss(s, a).item())
+
+    def update_policy(self, expert: PairBuffer, steps: int) -> dict:
+        """``steps`` BC steps on D_E at the small per-episode learning rate.
+
+        With ``guard_policy_updates`` and held-out episodes in D_E, the steps train on the
+        other episodes and are undone if they raise the held-out loss.
+        """
         if len(expert) == 0 or steps == 0:
-            return float("nan")
+            return {}
+        train_idx, val_idx = expert.split()
+        guard = self.config.guard_policy_updates and len(val_idx) > 0 and len(train_idx) > 0
+        if guard:
+            before = self._validation_loss(expert, val_idx)
+            saved = copy.deepcopy(
+                (self.policy.actor.state_dict(), self.actor_optimizer.state_dict())
+            )
         self.policy.train()
         loss = torch.tensor(float("nan"))
         for _ in range(steps):
-            s, a = expert.sample(self.config.batch_size, self.generator)
+            s, a = expert.sample(
+                self.config.batch_size, self.generator, train_idx if guard else None
+            )
             loss = self.policy.bc_loss(s, a)
             self.actor_optimizer.zero_grad()
             loss.backward()
             self.actor_optimizer.step()
         self.policy.eval()
-        return float(loss.item())
+        info = {"bc_loss": float(loss.item())}
+        if guard:
+            after = self._validation_loss(expert, val_idx)
+            kept = after <= before
+            if not kept:
+                self.policy.actor.load_state_dict(saved[0])
+                self.actor_optimizer.load_state_dict(saved[1])
+            info.update(bc_val_loss=min(before, after), policy_update_kept=int(kept))
+        return info
 
     def clone(self, expert: PairBuffer) -> dict:
-        """Full BC on all of D_E, warm-started, with early stopping on a held-out part of D_E."""
+        """Full BC on all of D_E, warm-started, with early stopping on a held-out part of D_E.
+
+        The held-out part is D_E's validation episodes; a buffer without any (or with
+        nothing else) holds out a random ``clone_validation_fraction`` of its pairs instead.
+        """
         cfg = self.config
         n = len(expert)
-        perm = torch.randperm(n, generator=self.generator)
-        n_val = max(1, int(round(n * cfg.clone_validation_fraction)))
-        val_idx, train_idx = perm[:n_val], perm[n_val:]
+        train_idx, val_idx = (torch.from_numpy(i) for i in expert.split())
+        if len(val_idx) == 0 or len(train_idx) == 0:
+            perm = torch.randperm(n, generator=self.generator)
+            n_val = max(1, int(round(n * cfg.clone_validation_fraction)))
+            val_idx, train_idx = perm[:n_val], perm[n_val:]
         if len(train_idx) == 0:
             train_idx = val_idx
         states, actions = torch.from_numpy(expert.states), torch.from_numpy(expert.actions)
