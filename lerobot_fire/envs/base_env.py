@@ -243,6 +243,10 @@ class FireTaskEnv(gym.Env, abc.ABC):
         for body in self._objects:
             p.setCollisionFilterGroupMask(body, -1, 0, 0, physicsClientId=c)
             p.setCollisionFilterGroupMask(body, -1, 1, -1, physicsClientId=c)
+        # The arm's moving links (dynamic: group 1, mask all), e.g. a tool resting on the table.
+        for link in range(p.getNumJoints(self.robot.body, physicsClientId=c)):
+            p.setCollisionFilterGroupMask(self.robot.body, link, 0, 0, physicsClientId=c)
+            p.setCollisionFilterGroupMask(self.robot.body, link, 1, -1, physicsClientId=c)
 
     def _settle_objects(self) -> None:
         """Let the freshly placed objects come to rest before the episode starts.
