@@ -182,6 +182,30 @@ def frames_from_expert_episode(env, expert, seed: int) -> tuple[list[Frame], boo
     return frames, success
 
 
+def expert_demonstrations(
+    env, expert_config: ExpertConfig, seed: int, num_episodes: int, progress: bool = False
+) -> list[list[Frame]]:
+    """A session's initial demonstrations: the first ``num_episodes`` successful expert episodes.
+
+    Episode seeds are ``episode_seed(DEMO, seed, attempt)``; failed attempts are dropped.
+    """
+    expert = make_expert(env, expert_config, seed)
+    episodes, attempt = [], 0
+    bar = tqdm(total=num_episodes, desc="demonstrations", unit="ep", disable=not progress)
+    while len(episodes) < num_episodes:
+        if attempt >= 3 * num_episodes:
+            raise RuntimeError(
+                "the expert failed too often to record the demonstrations; lower --demos.expert.noise."
+            )
+        frames, success = frames_from_expert_episode(env, expert, episode_seed(DEMO, seed, attempt))
+        attempt += 1
+        if success:
+            episodes.append(frames)
+            bar.update(1)
+    bar.close()
+    return episodes
+
+
 class FireSession:
     """Wires env, human, policy, trainer, loop and recorder together for one run directory."""
 
@@ -208,28 +232,9 @@ class FireSession:
         cfg = self.cfg
         if cfg.demos.repo_id:
             return self._frames_from_dataset(cfg.demos.repo_id, cfg.demos.root)
-        expert = make_expert(self.env, cfg.demos.expert, cfg.seed)
-        episodes, attempt = [], 0
-        bar = tqdm(
-            total=cfg.demos.num_episodes,
-            desc="demonstrations",
-            unit="ep",
-            disable=not self.progress,
+        return expert_demonstrations(
+            self.env, cfg.demos.expert, cfg.seed, cfg.demos.num_episodes, self.progress
         )
-        while len(episodes) < cfg.demos.num_episodes:
-            if attempt >= 3 * cfg.demos.num_episodes:
-                raise RuntimeError(
-                    "the expert failed too often to record the demonstrations; lower --demos.expert.noise."
-                )
-            frames, success = frames_from_expert_episode(
-                self.env, expert, episode_seed(DEMO, cfg.seed, attempt)
-            )
-            attempt += 1
-            if success:
-                episodes.append(frames)
-                bar.update(1)
-        bar.close()
-        return episodes
 
     def _frames_from_dataset(self, repo_id: str, root: str | None) -> list[list[Frame]]:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
