@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from lerobot_fire.baselines.dac.training import PAPER_DEMO_EPISODES
 from lerobot_fire.envs import gym_id, task_spec
 from lerobot_fire.evaluation.rollouts import success_rate
 from lerobot_fire.experts import ExpertConfig
@@ -33,8 +34,6 @@ from lerobot_fire.loop.session import PolicyArgs, expert_demonstrations, frame_s
 from lerobot_fire.loop.trainer import FireTrainer, TrainerConfig
 from lerobot_fire.policies.fire.modeling_fire import FirePolicy
 from lerobot_fire.seeds import EVAL, episode_seeds
-
-DEMOS = {"PushingXY-v0": 50, "PickAndPlaceXY-v0": 15, "PickAndPlace6Dof-v0": 50}
 
 
 def main() -> None:
@@ -55,7 +54,7 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
 
     env = gym.make(gym_id(task))
-    episodes = expert_demonstrations(env, ExpertConfig(), args.seed, DEMOS[task])
+    episodes, _ = expert_demonstrations(env, ExpertConfig(), args.seed, PAPER_DEMO_EPISODES[task])
     frames = [f for ep in episodes for f in ep]
     policy_cfg = PolicyArgs().fire_config(task)
     norm = Normalization(policy_cfg, frame_stats(frames))

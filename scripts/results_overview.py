@@ -13,19 +13,26 @@ from lerobot_fire.evaluation.aggregate import format_pct as pct
 def main(tasks: list[str]) -> None:
     print(
         "| task | FIRE final, 100 ep/seed | BC on the initial demos, 200 ep/seed "
-        "| BC on FIRE's final expert data | FIRE reaches 80 % (seeds) | DAC at FIRE's budget "
-        "| AUC at 70 %: FIRE / ensemble / OR |"
+        "| BC on FIRE's final expert data | FIRE reaches 80 % / 95 % (seeds) "
+        "| DAC at FIRE's budget | DAC final | AUC at 70 %: FIRE / ensemble / OR |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for task in tasks:
         s = json.loads((Path("docs/results") / task / "results.json").read_text())["summary"]
         bc = {row["snapshot"]: row for row in s["bc"]}
-        reach = s["reach"]["80%"]
-        reached = sum(v is not None for v in reach.values())
-        dac = [
+        reached = " / ".join(
+            str(sum(v is not None for v in s["reach"][rate].values())) for rate in ("80%", "95%")
+        )
+        at_budget = [
             f"{d['at_fire_budget']['success_rate']:.0%} ({d['at_fire_budget'].get('eval_episodes')} ep)"
             for d in s["dac"].values()
             if d["at_fire_budget"]
+        ]
+        final = [
+            f"{d['final']['success_rate']:.0%} ({d['final']['episodes']} ep) at "
+            f"{d['env_steps']:,} steps, {d['stop_reason']}"
+            for d in s["dac"].values()
+            if d.get("final")
         ]
         auc = s["auc"].get("70%", {})
         aucs = " / ".join(
@@ -34,8 +41,8 @@ def main(tasks: list[str]) -> None:
         )
         print(
             f"| {s['task']} | {pct(s['final_success']['spread'])} | {pct(bc.get('demos', {}).get('bc'))} "
-            f"| {pct(bc.get('100%', {}).get('bc'))} | {reached} of {len(reach)} "
-            f"| {', '.join(dac) or '–'} | {aucs} |"
+            f"| {pct(bc.get('100%', {}).get('bc'))} | {reached} of {len(s['fire_seeds'])} "
+            f"| {', '.join(at_budget) or '–'} | {', '.join(final) or '–'} | {aucs} |"
         )
 
 

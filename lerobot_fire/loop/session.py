@@ -184,10 +184,11 @@ def frames_from_expert_episode(env, expert, seed: int) -> tuple[list[Frame], boo
 
 def expert_demonstrations(
     env, expert_config: ExpertConfig, seed: int, num_episodes: int, progress: bool = False
-) -> list[list[Frame]]:
+) -> tuple[list[list[Frame]], int]:
     """A session's initial demonstrations: the first ``num_episodes`` successful expert episodes.
 
     Episode seeds are ``episode_seed(DEMO, seed, attempt)``; failed attempts are dropped.
+    Returns the episodes and the number of attempts.
     """
     expert = make_expert(env, expert_config, seed)
     episodes, attempt = [], 0
@@ -203,7 +204,7 @@ def expert_demonstrations(
             episodes.append(frames)
             bar.update(1)
     bar.close()
-    return episodes
+    return episodes, attempt
 
 
 class FireSession:
@@ -232,9 +233,10 @@ class FireSession:
         cfg = self.cfg
         if cfg.demos.repo_id:
             return self._frames_from_dataset(cfg.demos.repo_id, cfg.demos.root)
-        return expert_demonstrations(
+        episodes, _ = expert_demonstrations(
             self.env, cfg.demos.expert, cfg.seed, cfg.demos.num_episodes, self.progress
         )
+        return episodes
 
     def _frames_from_dataset(self, repo_id: str, root: str | None) -> list[list[Frame]]:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset

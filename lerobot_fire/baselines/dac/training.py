@@ -41,8 +41,8 @@ from lerobot_fire.baselines.dac.buffers import ExpertBuffer, ReplayBuffer, with_
 from lerobot_fire.cli.common import snake_case
 from lerobot_fire.envs import gym_id, task_spec
 from lerobot_fire.evaluation.rollouts import success_rate
-from lerobot_fire.experts import ExpertConfig, make_expert
-from lerobot_fire.seeds import DAC, DEMO, EVAL, episode_seed, episode_seeds
+from lerobot_fire.experts import ExpertConfig
+from lerobot_fire.seeds import DAC, EVAL, episode_seed, episode_seeds
 
 # FIRE's initial demonstrations per task (TASKS.md, configs/*.yaml): DAC starts from the same.
 PAPER_DEMO_EPISODES = {"PushingXY-v0": 50, "PickAndPlaceXY-v0": 15, "PickAndPlace6Dof-v0": 50}
@@ -151,36 +151,22 @@ def record_expert_episodes(
 ) -> tuple[list[tuple[np.ndarray, np.ndarray, bool]], int]:
     """FIRE's initial demonstrations: ([(raw states, actions, succeeded)], attempts).
 
-    The same calls as ``FireSession._initial_frames``: one expert for the session, seeds
-    ``episode_seed(DEMO, seed, attempt)``, only successful attempts kept (at most 3x tries).
-    Actions are clipped to the env's [-1, 1] box: what the env executed, the range the actor's
+    The same episodes as a FIRE session's (``expert_demonstrations``). Actions are clipped to the env's [-1, 1] box: what the env executed, the range the actor's
     actions live in.
     """
-    from lerobot_fire.loop.session import frames_from_expert_episode  # imports LeRobot (slow)
+    from lerobot_fire.loop.session import expert_demonstrations  # imports LeRobot (slow)
 
     env = gym.make(gym_id(task))
     try:
-        expert = make_expert(env, expert_config, seed)
-        episodes, attempt = [], 0
-        bar = tqdm(total=num_episodes, desc="expert episodes", unit="ep", disable=not progress)
-        while len(episodes) < num_episodes:
-            if attempt >= 3 * num_episodes:
-                raise RuntimeError(
-                    "the expert failed too often to record the demonstrations; lower --demos.expert.noise."
-                )
-            frames, success = frames_from_expert_episode(
-                env, expert, episode_seed(DEMO, seed, attempt)
-            )
-            attempt += 1
-            if success:
-                states = np.stack([raw_state(f.observation) for f in frames])
-                actions = np.clip(np.stack([f.action for f in frames]), -1.0, 1.0)
-                episodes.append((states, actions.astype(np.float32), True))
-                bar.update(1)
-        bar.close()
+        demos, attempts = expert_demonstrations(env, expert_config, seed, num_episodes, progress)
     finally:
         env.close()
-    return episodes, attempt
+    episodes = []
+    for frames in demos:
+        states = np.stack([raw_state(f.observation) for f in frames])
+        actions = np.clip(np.stack([f.action for f in frames]), -1.0, 1.0)
+        episodes.append((states, actions.astype(np.float32), True))
+    return episodes, attempts
 
 
 class _Window:
