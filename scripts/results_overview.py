@@ -1,6 +1,8 @@
-"""Print the cross-task overview table of docs/RESULTS.md from docs/results/<task>/results.json.
+"""Print the cross-task tables of docs/RESULTS.md from docs/results/<task>/results.json.
 
 .venv/bin/python scripts/results_overview.py pushing_xy pick_and_place_xy pick_and_place_6dof
+
+prints the comparison table, then the FIRE loop's own figures per task (mean over seeds).
 """
 
 import json
@@ -46,5 +48,28 @@ def main(tasks: list[str]) -> None:
         )
 
 
+def loop_table(tasks: list[str]) -> None:
+    """The loop's cost and outcome per task: what issue 4 asks to report."""
+    print(
+        "| task | final policy, 100 held-out ep (per seed) | env steps | expert samples "
+        "(loop + demos) | queries | true / false positives | false negatives "
+        "| correction steps | wall per run |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for task in tasks:
+        s = json.loads((Path("docs/results") / task / "results.json").read_text())["summary"]
+        t = {k: v["mean"] for k, v in s["run_totals"].items()}
+        per_seed = ", ".join(f"{v:.0%}" for v in s["final_success"]["per_seed"].values())
+        minutes = s["wall_s"]["fire_run"]["mean"] / 60
+        print(
+            f"| {s['task']} | {pct(s['final_success']['spread'])} ({per_seed}) "
+            f"| {t['env_steps']:,.0f} | {t['expert_samples']:,.0f} + {t['demo_samples']:,.0f} "
+            f"| {t['queries']:.0f} | {t['true_positives']:.0f} / {t['false_positives']:.0f} "
+            f"| {t['false_negatives']:.0f} | {t['correction_steps']:.0f} | {minutes:.0f} min |"
+        )
+
+
 if __name__ == "__main__":
     main(sys.argv[1:])
+    print()
+    loop_table(sys.argv[1:])
