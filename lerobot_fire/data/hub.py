@@ -207,50 +207,44 @@ def session_card_kwargs(dataset, repo_id: str, run_config: dict | None = None) -
     meta = dataset.meta
     s = session_summary(dataset)
     task = _task_name(meta) or "<task>"
-    text = [
-        "A **FIRE session dataset**: every step of one run of FIRE's intervention loop, the initial "
-        "demonstrations, the policy's own steps and the human's corrections, with per-frame flags "
-        "saying who acted and what the failure predictor did.",
-        "",
-        FIRE_PARAGRAPH,
-        "",
-        *_task_lines(meta),
-        "",
-        "### How it was produced",
-        "",
-        *_produced_lines(run_config),
-        f"- {s['episodes']} episodes, {s['frames']} frames: {s['demonstration_episodes']} "
-        f"demonstrations ({s['demonstration_frames']} frames), {s['loop_episodes']} loop episodes "
-        f"({s['loop_successes']} successful), {s['episodes_with_corrections']} with a correction "
-        f"({s['intervention_frames']} intervention frames), {s['failure_predictions']} failure "
-        f"predictions, {s['expert_frames']} expert frames in all.",
-        "",
-        "### Per-frame features",
-        "",
-        *_feature_table(meta, FEATURE_DOCS),
-        "",
-        "### Training on it",
-        "",
-        "The `fire` policy (lerobot_fire) reads the `expert` flag: behaviour cloning on the expert "
-        "frames, its discriminator on expert against policy frames:",
-        "",
-        "```bash",
-        "# with the lerobot_fire plugin installed (distribution lerobot_policy_fire):",
-        f"lerobot-train --policy.type=fire --dataset.repo_id={repo_id} --policy.push_to_hub=false",
-        "```",
-        "",
-        "Any other policy type would clone every frame, the policy's mistakes included. Export the "
-        "expert part first (demonstrations and corrections, one episode per run of expert frames):",
-        "",
-        "```bash",
-        f"lerobot-fire-export --dataset.repo_id={repo_id} --output.repo_id=<hf_user>/<name> "
-        "--output.root=outputs/expert",
-        "lerobot-train --policy.type=act --dataset.repo_id=<hf_user>/<name> "
-        "--dataset.root=outputs/expert --policy.push_to_hub=false",
-        f"lerobot-eval --policy.path=outputs/train/.../pretrained_model --env.type=fire "
-        f"--env.task={task} --eval.n_episodes=100",
-        "```",
-    ]
+    text = _card_text(
+        meta,
+        intro=(
+            "A **FIRE session dataset**: every step of one run of FIRE's intervention loop, the initial "
+            "demonstrations, the policy's own steps and the human's corrections, with per-frame flags "
+            "saying who acted and what the failure predictor did."
+        ),
+        produced=[
+            *_produced_lines(run_config),
+            f"- {s['episodes']} episodes, {s['frames']} frames: {s['demonstration_episodes']} "
+            f"demonstrations ({s['demonstration_frames']} frames), {s['loop_episodes']} loop episodes "
+            f"({s['loop_successes']} successful), {s['episodes_with_corrections']} with a correction "
+            f"({s['intervention_frames']} intervention frames), {s['failure_predictions']} failure "
+            f"predictions, {s['expert_frames']} expert frames in all.",
+        ],
+        feature_docs=FEATURE_DOCS,
+        training=[
+            "The `fire` policy (lerobot_fire) reads the `expert` flag: behaviour cloning on the expert "
+            "frames, its discriminator on expert against policy frames:",
+            "",
+            "```bash",
+            "# with the lerobot_fire plugin installed (distribution lerobot_policy_fire):",
+            f"lerobot-train --policy.type=fire --dataset.repo_id={repo_id} --policy.push_to_hub=false",
+            "```",
+            "",
+            "Any other policy type would clone every frame, the policy's mistakes included. Export the "
+            "expert part first (demonstrations and corrections, one episode per run of expert frames):",
+            "",
+            "```bash",
+            f"lerobot-fire-export --dataset.repo_id={repo_id} --output.repo_id=<hf_user>/<name> "
+            "--output.root=outputs/expert",
+            "lerobot-train --policy.type=act --dataset.repo_id=<hf_user>/<name> "
+            "--dataset.root=outputs/expert --policy.push_to_hub=false",
+            f"lerobot-eval --policy.path=outputs/train/.../pretrained_model --env.type=fire "
+            f"--env.task={task} --eval.n_episodes=100",
+            "```",
+        ],
+    )
     return _card_kwargs(text, ["fire", "intervention", "imitation-learning", "pybullet", task])
 
 
@@ -263,10 +257,47 @@ def exported_card_kwargs(dataset, repo_id: str) -> dict:
     counts = {k: kinds.count(k) for k in SEGMENT_KINDS}
     task = _task_name(meta) or "<task>"
     docs = {**FEATURE_DOCS, **EXPORTED_DOCS}
-    text = [
-        "The **expert part of a FIRE session**: the initial demonstrations and the human's "
-        "corrections from one run of FIRE's intervention loop, as a plain LeRobotDataset that any "
-        "LeRobot policy type trains on. The policy's own steps are left out.",
+    text = _card_text(
+        meta,
+        intro=(
+            "The **expert part of a FIRE session**: the initial demonstrations and the human's "
+            "corrections from one run of FIRE's intervention loop, as a plain LeRobotDataset that any "
+            "LeRobot policy type trains on. The policy's own steps are left out."
+        ),
+        produced=[
+            f"- `lerobot-fire-export` from the session dataset `{provenance.get('source_repo_id')}`: "
+            "each maximal run of consecutive expert frames of a source episode is one episode here, so "
+            "an episode ends where control changed hands.",
+            f"- {meta.total_episodes} episodes, {meta.total_frames} frames: "
+            f"{counts['demonstration']} demonstrations, {counts['correction']} corrections, "
+            f"{counts['success_pair']} success pairs; min_episode_length "
+            f"{provenance.get('min_episode_length')}; dropped: {provenance.get('dropped')}.",
+            "- A correction episode starts where the human took over (the predictor fired and the "
+            "human said it would fail, or the human stopped the policy) and ends at hand-back or at "
+            "the end of the episode. When the policy solved the task on the step right after "
+            "hand-back, that final pair (expert in FIRE) closes the correction.",
+            "- Left out by default: the isolated last pair of a successful policy episode (FIRE adds it "
+            "to its expert set so D scores success high; it is the policy's own action, one frame).",
+            f"- `{PROVENANCE_FILE}` maps every episode to its source episode and frames.",
+        ],
+        feature_docs=docs,
+        training=[
+            "```bash",
+            f"lerobot-train --policy.type=act --dataset.repo_id={repo_id} --policy.push_to_hub=false",
+            f"lerobot-eval --policy.path=outputs/train/.../pretrained_model --env.type=fire "
+            f"--env.task={task} --eval.n_episodes=100  # needs the lerobot_fire plugin",
+            "```",
+        ],
+    )
+    return _card_kwargs(text, ["fire", "imitation-learning", "pybullet", task])
+
+
+def _card_text(
+    meta, intro: str, produced: list[str], feature_docs: dict, training: list[str]
+) -> list[str]:
+    """A dataset card's sections, the same for session and exported datasets."""
+    return [
+        intro,
         "",
         FIRE_PARAGRAPH,
         "",
@@ -274,34 +305,16 @@ def exported_card_kwargs(dataset, repo_id: str) -> dict:
         "",
         "### How it was produced",
         "",
-        f"- `lerobot-fire-export` from the session dataset `{provenance.get('source_repo_id')}`: "
-        "each maximal run of consecutive expert frames of a source episode is one episode here, so "
-        "an episode ends where control changed hands.",
-        f"- {meta.total_episodes} episodes, {meta.total_frames} frames: "
-        f"{counts['demonstration']} demonstrations, {counts['correction']} corrections, "
-        f"{counts['success_pair']} success pairs; min_episode_length "
-        f"{provenance.get('min_episode_length')}; dropped: {provenance.get('dropped')}.",
-        "- A correction episode starts where the human took over (the predictor fired and the "
-        "human said it would fail, or the human stopped the policy) and ends at hand-back or at "
-        "the end of the episode. When the policy solved the task on the step right after "
-        "hand-back, that final pair (expert in FIRE) closes the correction.",
-        "- Left out by default: the isolated last pair of a successful policy episode (FIRE adds it "
-        "to its expert set so D scores success high; it is the policy's own action, one frame).",
-        f"- `{PROVENANCE_FILE}` maps every episode to its source episode and frames.",
+        *produced,
         "",
         "### Per-frame features",
         "",
-        *_feature_table(meta, docs),
+        *_feature_table(meta, feature_docs),
         "",
         "### Training on it",
         "",
-        "```bash",
-        f"lerobot-train --policy.type=act --dataset.repo_id={repo_id} --policy.push_to_hub=false",
-        f"lerobot-eval --policy.path=outputs/train/.../pretrained_model --env.type=fire "
-        f"--env.task={task} --eval.n_episodes=100  # needs the lerobot_fire plugin",
-        "```",
+        *training,
     ]
-    return _card_kwargs(text, ["fire", "imitation-learning", "pybullet", task])
 
 
 def _card_kwargs(text: list[str], tags: list[str]) -> dict:
