@@ -138,7 +138,7 @@ def bc_finetune(
         if how == "reclone":
             info = tuner.clone()
         else:
-            info = {"updates": updates, "lr": tuner.update_lr, "last_loss": tuner.update(updates)}
+            info = {"updates": updates, "lr": tuner.update_lr, **tuner.update(updates)}
         path = actor.save_pretrained(out / how / "pretrained_model")
         result[how] = {
             "checkpoint": str(path),

@@ -267,6 +267,42 @@ def test_discriminator_scores_the_executed_action(act_path):
     env.close()
 
 
+def test_finetuner_holds_out_fixed_episodes_and_undoes_harmful_updates(act_path):
+    from lerobot_fire.loop.actors import LeRobotActor
+    from lerobot_fire.loop.buffers import EpisodeBuffer
+    from lerobot_fire.loop.finetune import FinetuneConfig, PolicyFinetuner
+
+    actor = LeRobotActor.from_pretrained(str(act_path), "PushingXY-v0")
+    env = gym.make("lerobot_fire/PushingXY-v0")
+    buffer = EpisodeBuffer(actor.observation_keys, 2)
+    expert = make_expert(env, ExpertConfig(noise=0.0), 0)
+    for seed in range(5):  # episode 4 is held out
+        frames, _ = frames_from_expert_episode(env, expert, seed)
+        for f in frames:
+            f.expert = True
+        buffer.add_expert_runs(frames)
+    env.close()
+    train, val = buffer.split(0.2)
+    starts, ends = buffer.episode_bounds()
+    assert val.tolist() == list(range(starts[4], ends[4])) and len(train) == starts[4]
+    tuner = PolicyFinetuner(
+        actor.policy, actor.preprocessor, buffer, FinetuneConfig(batch_size=8, clone_lr=1.0)
+    )
+    weights = {k: v.clone() for k, v in actor.policy.state_dict().items()}
+    # lr 0.1 on ACT overshoots: the held-out loss rises, and the update is undone.
+    info = tuner.update(3)
+    assert info["policy_update_kept"] == 0
+    assert all(torch.equal(weights[k], v) for k, v in actor.policy.state_dict().items())
+    unguarded = PolicyFinetuner(
+        actor.policy,
+        actor.preprocessor,
+        buffer,
+        FinetuneConfig(batch_size=8, clone_lr=1.0, guard_updates=False),
+    )
+    assert "policy_update_kept" not in unguarded.update(3)
+    assert not all(torch.equal(weights[k], v) for k, v in actor.policy.state_dict().items())
+
+
 def test_a_policy_for_another_task_is_refused_with_the_feature_named(act_path):
     from lerobot_fire.loop.actors import LeRobotActor
 

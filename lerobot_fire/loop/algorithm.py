@@ -293,7 +293,7 @@ class FireLoop:
             info.update(self.trainer.update_policy(self.expert_pairs, steps))
         else:  # the wrapped policy's own loss
             policy_steps = self.finetuner.config.updates_per_episode
-            info["bc_loss"] = self.finetuner.update(steps if policy_steps is None else policy_steps)
+            info.update(self.finetuner.update(steps if policy_steps is None else policy_steps))
         if c.expert_samples - c.expert_at_last_clone >= self.config.reclone_every:
             if self.finetuner is None:
                 info.update(self.trainer.clone(self.expert_pairs))

@@ -186,23 +186,21 @@ class EpisodeBuffer:
         starts = np.asarray(self._starts, dtype=np.int64)
         return starts, np.append(starts[1:], self._size).astype(np.int64)
 
-    def split(self, fraction: float, generator: torch.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(train, validation) frame indices, whole episodes held out (chunks of one episode overlap)."""
+    def split(self, fraction: float) -> tuple[np.ndarray, np.ndarray]:
+        """(train, validation) frame indices: every ``is_validation_episode`` episode held out.
+
+        Whole episodes, since chunks of one episode overlap, and always the same ones, so that
+        the guarded per-episode updates and the re-clones validate on the same episodes.
+        With no episode held out (fewer than 1 / fraction), it validates on what it trains on.
+        """
         starts, ends = self.episode_bounds()
-        order = torch.randperm(len(starts), generator=generator).numpy()
-        target, held, val = fraction * self._size, 0, []
-        for e in order:
-            if held >= target or len(val) == len(starts) - 1:
-                break
-            val.append(e)
-            held += ends[e] - starts[e]
-        val_set = set(val)
-        pick = lambda eps: np.concatenate(  # noqa: E731
-            [np.arange(starts[e], ends[e]) for e in eps] or [np.zeros(0, np.int64)]
+        held = [is_validation_episode(e, fraction) for e in range(len(starts))]
+        pick = lambda keep: np.concatenate(  # noqa: E731
+            [np.arange(starts[e], ends[e]) for e in range(len(starts)) if held[e] == keep]
+            or [np.zeros(0, np.int64)]
         )
-        train = pick([e for e in range(len(starts)) if e not in val_set])
-        validation = pick(sorted(val))
-        if len(validation) == 0:  # a single episode: validate on what it trains on
+        train, validation = pick(False), pick(True)
+        if len(validation) == 0:
             validation = train
         return train, validation
 

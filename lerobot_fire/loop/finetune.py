@@ -32,7 +32,10 @@ class FinetuneConfig:
     update_lr_scale: float = 0.1  # per-episode lr = this x clone_lr (paper: 1e-4 vs 1e-3)
     clone_max_epochs: int = 100  # an epoch is one pass over the training part of D_E
     clone_patience: int = 5  # epochs without validation improvement before stopping
-    clone_validation_fraction: float = 0.2  # of D_E's frames, whole episodes held out
+    clone_validation_fraction: float = 0.2  # of D_E's episodes (runs of expert frames), held out
+    # Keep a per-episode update only if it does not raise the loss on the held-out episodes
+    # (as --trainer.guard_policy_updates does for the fire MLP).
+    guard_updates: bool = True
 
     def __post_init__(self) -> None:
         if self.batch_size < 1 or self.clone_max_epochs < 1 or self.clone_patience < 1:
@@ -114,16 +117,33 @@ class PolicyFinetuner:
         pick = torch.randint(0, len(pool), (self.config.batch_size,), generator=self.generator)
         return pool[pick.numpy()]
 
-    def update(self, steps: int) -> float:
-        """``steps`` updates on D_E at the small per-episode learning rate; the last loss."""
+    def update(self, steps: int) -> dict:
+        """``steps`` updates on D_E at the small per-episode learning rate.
+
+        With ``guard_updates`` and held-out episodes, the steps train on the other episodes
+        and are undone if they raise the held-out loss.
+        """
         if len(self.episodes) == 0 or steps == 0:
-            return float("nan")
-        pool = np.arange(len(self.episodes))
+            return {}
+        train, val = self.episodes.split(self.config.clone_validation_fraction)
+        guard = self.config.guard_updates and not np.array_equal(train, val) and len(train) > 0
+        if guard:
+            before = self.validation_loss(val)
+            saved = copy.deepcopy((self.policy.state_dict(), self.optimizer.state_dict()))
+        pool = train if guard else np.arange(len(self.episodes))
         loss = float("nan")
         for _ in range(steps):
             loss = self._step(self.optimizer, self._sample(pool))
         self.policy.eval()
-        return loss
+        info = {"bc_loss": loss}
+        if guard:
+            after = self.validation_loss(val)
+            kept = after <= before
+            if not kept:
+                self.policy.load_state_dict(saved[0])
+                self.optimizer.load_state_dict(saved[1])
+            info.update(bc_val_loss=min(before, after), policy_update_kept=int(kept))
+        return info
 
     @torch.no_grad()
     def validation_loss(self, indices: np.ndarray) -> float:
@@ -142,7 +162,7 @@ class PolicyFinetuner:
     def clone(self) -> dict:
         """Full retraining on all of D_E, warm-started, early stopping on held-out episodes."""
         cfg = self.config
-        train, val = self.episodes.split(cfg.clone_validation_fraction, self.generator)
+        train, val = self.episodes.split(cfg.clone_validation_fraction)
         optimizer = self._optimizer(self.clone_lr)
         best = self.validation_loss(val)
         best_state, stale, epochs_run = copy.deepcopy(self.policy.state_dict()), 0, 0
