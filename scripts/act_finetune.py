@@ -12,7 +12,8 @@ End to end, each step with the project's or LeRobot's own commands:
    expert pairs as FIRE took, all from full scripted demonstrations (``collect_equal_data``:
    the next seeds after the demos, the last episode cut), two ways: FIRE's re-clone procedure
    (warm start, early stopping on held-out episodes), and as many updates at FIRE's
-   per-episode learning rate and batch size as FIRE gave its policy; evaluated the same way.
+   per-episode learning rate and batch size as FIRE gave its policy, in the same per-episode
+   blocks, guarded the same way (``--finetune.guard_updates``); evaluated the same way.
 
 Writes ``<out>/result.json``; ``--reuse`` keeps the demos, the ACT and the FIRE run of an
 earlier call. Example (10 minutes here on a quiet 2-core machine; 47 at load ~10, of which
@@ -138,7 +139,13 @@ def bc_finetune(
         if how == "reclone":
             info = tuner.clone()
         else:
-            info = {"updates": updates, "lr": tuner.update_lr, **tuner.update(updates)}
+            # In blocks of FIRE's per-episode size, each guarded as FIRE's are.
+            block = finetune.updates_per_episode or updates
+            kept = [
+                tuner.update(min(block, updates - done)).get("policy_update_kept", 1)
+                for done in range(0, updates, block)
+            ]
+            info = {"updates": updates, "lr": tuner.update_lr, "blocks_kept": sum(kept)}
         path = actor.save_pretrained(out / how / "pretrained_model")
         result[how] = {
             "checkpoint": str(path),
