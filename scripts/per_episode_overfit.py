@@ -28,9 +28,14 @@ from lerobot_fire.baselines.dac.training import PAPER_DEMO_EPISODES
 from lerobot_fire.envs import gym_id, task_spec
 from lerobot_fire.evaluation.rollouts import success_rate
 from lerobot_fire.experts import ExpertConfig
-from lerobot_fire.loop.buffers import PairBuffer, is_validation_episode
+from lerobot_fire.loop.buffers import PairBuffer
 from lerobot_fire.loop.normalization import Normalization
-from lerobot_fire.loop.session import PolicyArgs, expert_demonstrations, frame_stats
+from lerobot_fire.loop.session import (
+    PolicyArgs,
+    add_expert_episodes,
+    expert_demonstrations,
+    frame_stats,
+)
 from lerobot_fire.loop.trainer import FireTrainer, TrainerConfig
 from lerobot_fire.policies.fire.modeling_fire import FirePolicy
 from lerobot_fire.seeds import EVAL, episode_seeds
@@ -63,10 +68,7 @@ def main() -> None:
     policy.eval()
     trainer_cfg = TrainerConfig(guard_policy_updates=args.guard == "true")
     pairs = PairBuffer(policy_cfg.state_dim, policy_cfg.action_dim)
-    for i, episode in enumerate(episodes):
-        held_out = is_validation_episode(i, trainer_cfg.clone_validation_fraction)
-        for f in episode:
-            pairs.add(norm.state(f.observation), norm.action(f.action), held_out)
+    add_expert_episodes(pairs, episodes, norm, trainer_cfg.clone_validation_fraction)
     trainer = FireTrainer(policy, trainer_cfg, seed=args.seed)
     clone = trainer.clone(pairs)
 

@@ -37,10 +37,11 @@ from tqdm.auto import tqdm
 from lerobot_fire.envs import gym_id, task_spec
 from lerobot_fire.evaluation.rollouts import success_rate
 from lerobot_fire.experts import ExpertConfig, make_expert
-from lerobot_fire.loop.buffers import PairBuffer, is_validation_episode
+from lerobot_fire.loop.buffers import PairBuffer
 from lerobot_fire.loop.normalization import Normalization
 from lerobot_fire.loop.session import (
     PolicyArgs,
+    add_expert_episodes,
     frame_stats,
     frames_from_expert_episode,
     save_lerobot_checkpoint,
@@ -151,10 +152,7 @@ def bc_on_equal_data(
         policy.eval()
         pairs = PairBuffer(policy_cfg.state_dim, policy_cfg.action_dim, capacity=len(frames))
         trainer_config = trainer_config or TrainerConfig()
-        for i, episode in enumerate(episodes):  # held out by episode, as a FIRE session does
-            held_out = is_validation_episode(i, trainer_config.clone_validation_fraction)
-            for f in episode:
-                pairs.add(norm.state(f.observation), norm.action(f.action), held_out)
+        add_expert_episodes(pairs, episodes, norm, trainer_config.clone_validation_fraction)
         clone = FireTrainer(policy, trainer_config, seed=seed).clone(pairs)
         summary: dict = {
             "task": task,

@@ -115,6 +115,16 @@ class PolicyArgs:
         )
 
 
+def add_expert_episodes(
+    pairs: PairBuffer, episodes: list[list[Frame]], norm: Normalization, fraction: float
+) -> None:
+    """Whole expert episodes as normalized pairs; every ``is_validation_episode`` one held out."""
+    for i, frames in enumerate(episodes):
+        held_out = is_validation_episode(i, fraction)
+        for f in frames:
+            pairs.add(norm.state(f.observation), norm.action(f.action), held_out)
+
+
 def frame_stats(frames: list[Frame]) -> dict[str, dict[str, np.ndarray]]:
     """Per-feature mean/std/min/max of the demonstrations (normalization for the whole run)."""
     out = {}
@@ -308,14 +318,11 @@ class FireSession:
             **self._wrapped(policy_cfg),
         )
         if demos is not None:
-            fraction = cfg.trainer.clone_validation_fraction
-            for i, frames in enumerate(demos):
-                held_out = is_validation_episode(i, fraction)
-                for f in frames:
-                    self.expert_pairs.add(
-                        self.norm.state(f.observation), self.norm.action(f.action), held_out
-                    )
-                if self.finetuner is not None:
+            add_expert_episodes(
+                self.expert_pairs, demos, self.norm, cfg.trainer.clone_validation_fraction
+            )
+            if self.finetuner is not None:
+                for frames in demos:
                     self.finetuner.episodes.add_expert_runs(frames)
             self.loop.counters.demo_samples = len(self.expert_pairs)
 
