@@ -478,7 +478,6 @@ def push_policy(
     pipelines with their ``push_to_hub``, then the model card. ``task`` defaults to the run's
     (``run_config.json`` three levels up).
     """
-    from lerobot.processor import PolicyProcessorPipeline
 
     from lerobot_fire.policies.fire.modeling_fire import FirePolicy
 
@@ -493,6 +492,14 @@ def push_policy(
         run = _read_run_config(pretrained_dir, pretrained_dir.parents[2])
         task = (run or {}).get("env", {}).get("task")
     policy = FirePolicy.from_pretrained(pretrained_dir)
+    _push_with_processors(policy, pretrained_dir, repo_id, private)
+    policy_card(policy, repo_id, dataset_repo_id, task).push_to_hub(repo_id, repo_type="model")
+
+
+def _push_with_processors(policy, pretrained_dir: Path, repo_id: str, private: bool) -> None:
+    """The policy and its saved pre/post-processors to one repo, as ``lerobot-train`` pushes them."""
+    from lerobot.processor import PolicyProcessorPipeline
+
     policy.config.repo_id = repo_id
     policy.push_to_hub(repo_id, private=private)
     for name in ("policy_preprocessor", "policy_postprocessor"):
@@ -500,7 +507,6 @@ def push_policy(
             pretrained_dir, config_filename=f"{name}.json"
         )
         pipeline.push_to_hub(repo_id, private=private)
-    policy_card(policy, repo_id, dataset_repo_id, task).push_to_hub(repo_id, repo_type="model")
 
 
 def push_wrapped_policy(
@@ -514,7 +520,6 @@ def push_wrapped_policy(
     """
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
-    from lerobot.processor import PolicyProcessorPipeline
 
     check_repo_id(repo_id)
     run_checkpoint = Path(run_checkpoint)
@@ -526,11 +531,5 @@ def push_wrapped_policy(
         )
     config = PreTrainedConfig.from_pretrained(actor_dir)
     policy = get_policy_class(config.type).from_pretrained(actor_dir)
-    policy.config.repo_id = repo_id
-    policy.push_to_hub(repo_id, private=private)
-    for name in ("policy_preprocessor", "policy_postprocessor"):
-        pipeline = PolicyProcessorPipeline.from_pretrained(
-            actor_dir, config_filename=f"{name}.json"
-        )
-        pipeline.push_to_hub(repo_id, private=private)
+    _push_with_processors(policy, actor_dir, repo_id, private)
     push_policy(d_dir, f"{repo_id}-discriminator", private=private, **card_kwargs)
