@@ -12,6 +12,10 @@ from pathlib import Path
 from lerobot_fire.evaluation.aggregate import format_pct as pct
 
 
+def _summary(task: str) -> dict:
+    return json.loads((Path("docs/results") / task / "results.json").read_text())["summary"]
+
+
 def main(tasks: list[str]) -> None:
     print(
         "| task | FIRE final, 100 ep/seed | BC on the initial demos, 200 ep/seed "
@@ -19,8 +23,7 @@ def main(tasks: list[str]) -> None:
         "| DAC at FIRE's budget | DAC final | AUC at 70 %: FIRE / ensemble / OR |"
     )
     print("|---|---|---|---|---|---|---|---|")
-    for task in tasks:
-        s = json.loads((Path("docs/results") / task / "results.json").read_text())["summary"]
+    for s in map(_summary, tasks):
         bc = {row["snapshot"]: row for row in s["bc"]}
         reached = " / ".join(
             str(sum(v is not None for v in s["reach"][rate].values())) for rate in ("80%", "95%")
@@ -56,8 +59,7 @@ def loop_table(tasks: list[str]) -> None:
         "| correction steps | wall per run |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    for task in tasks:
-        s = json.loads((Path("docs/results") / task / "results.json").read_text())["summary"]
+    for s in map(_summary, tasks):
         t = {k: v["mean"] for k, v in s["run_totals"].items()}
         per_seed = ", ".join(f"{v:.0%}" for v in s["final_success"]["per_seed"].values())
         minutes = s["wall_s"]["fire_run"]["mean"] / 60
