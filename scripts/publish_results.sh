@@ -7,6 +7,6 @@ for task in "$@"; do
     dst="docs/results/$task"
     test -f "$src/results.md" || { echo "no $src/results.md: run lerobot-fire-reproduce --task=$task" >&2; exit 1; }
     mkdir -p "$dst"
-    cp "$src/results.md" "$src/results.json" "$src"/*.png "$dst/"
+    cp "$src/results.md" "$src/results.json" "$src/jobs.json" "$src"/*.png "$dst/"
     echo "$dst: $(ls "$dst" | tr '\n' ' ')"
 done

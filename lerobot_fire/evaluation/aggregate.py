@@ -330,6 +330,9 @@ def markdown(summary: dict) -> str:
     lines += [
         f"FIRE seeds {s['fire_seeds']}, DAC seeds {s['dac_seeds']}. Mean ± sample std (min–max) across seeds.",
         "",
+        "Made by `lerobot-fire-reproduce`; the command line (with its seed), return code and wall "
+        "time of every part it ran are in `jobs.json` beside this file.",
+        "",
         "| | |",
         "|---|---|",
         f"| FIRE final policy, held-out success ({fs['episodes']} episodes per seed) | {format_pct(fs['spread'])} |",
